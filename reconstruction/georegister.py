@@ -144,7 +144,10 @@ def georegister(centres: dict[str, np.ndarray], gps: dict[str, np.ndarray], poin
     structure_fit: dict[str, Any] | None = None
     # 3. The structure: scale and tilt from the design surface, then yaw (round) and translation refitted.
     if structure is not None and len(points) >= 50:
-        shape = fit_structure(structure, transform.apply(points), scale_sigma, rotation_sigma, seed=options.seed)
+        # The weighted centroid's 1-sigma: how well the fixes place the model horizontally.
+        position_sigma = 1.0 / math.sqrt(float(np.sum(1.0 / sigma ** 2)))
+        shape = fit_structure(structure, transform.apply(points), scale_sigma, rotation_sigma,
+                              prior_position_sigma_m=position_sigma, seed=options.seed)
         transform = transform.then(shape.correction)
         refit, lever = yaw_translation(transform.apply(src), dst, 1.0 / sigma ** 2, with_yaw=not shape.fits_yaw,
                                        axis_fixed=options.pin_axis)

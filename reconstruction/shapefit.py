@@ -9,10 +9,13 @@ that puts them on the design surface, whose axis is the ENU z axis through the o
 - ``s`` is the scale correction that the known radius or width pins down;
 - ``tx, ty`` move the axis (the height is left to the GPS).
 
-Weak priors (the GPS fit's own uncertainty on tilt and scale) keep unobservable
-directions where the GPS put them, e.g. the scale when only one face of a pier is
-seen. The uncertainty comes from a spatial block bootstrap: SfM point errors are
-correlated over an image footprint, so resampling single points would be optimistic.
+Gaussian priors (the GPS fit's own uncertainty on tilt, scale and position) keep
+unobservable directions where the GPS put them, e.g. the scale and the position along
+the face when only one face of a pier is seen. The uncertainty comes from a spatial
+block bootstrap: SfM point errors are correlated over an image footprint, so resampling
+single points would be optimistic. Each replicate also draws its prior centres from
+the priors (a parametric bootstrap of the prior information), so a direction the points
+do not fix keeps the prior's spread instead of reporting none.
 """
 
 from __future__ import annotations
@@ -48,17 +51,52 @@ class ShapeFit:
     """True for a box: its faces fix the turn about the vertical axis; a round surface does not."""
 
 
-def _surface_distance(spec: StructureSpec, points: np.ndarray) -> np.ndarray:
-    """Signed distance (outside positive) of ENU points to the design surface."""
+def _box_planes(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
+    """Signed distances (n, 4) of ENU points to the box's east, west, north and south face planes."""
+    # The box in its own frame: undo the clockwise rotation (a counter-clockwise turn by rotation_deg).
+    angle = math.radians(spec.rotation_deg)
+    x = points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle)
+    y = points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle)
+    return np.stack([x - spec.width_m / 2.0, -x - spec.width_m / 2.0,
+                     y - spec.depth_m / 2.0, -y - spec.depth_m / 2.0], axis=1)
+
+
+def _surface_distance(spec: StructureSpec, points: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
+    """Signed distance (outside positive) of ENU points to the design surface.
+
+    A box is taken as its face planes, unbounded, each point on the plane of its face
+    in ``faces`` (fixed by :func:`_assign_faces`, so a point cannot hop to another plane
+    during the fit). The faces' edges are left out on purpose: a point mismatched just
+    past an edge, or an edge seen with a few millimetres of GPS offset, would otherwise
+    pull the roll, scale and position along the face that a single face cannot fix;
+    two adjacent faces still fix their corner line, two opposite ones the scale.
+    """
     if isinstance(spec, BoxSpec):
-        # The box in its own frame: undo the clockwise rotation (a counter-clockwise turn by rotation_deg).
-        angle = math.radians(spec.rotation_deg)
-        x = points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle)
-        y = points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle)
-        qx, qy = np.abs(x) - spec.width_m / 2.0, np.abs(y) - spec.depth_m / 2.0
-        outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
-        return outside + np.minimum(np.maximum(qx, qy), 0.0)
+        planes = _box_planes(spec, points)
+        if faces is None:
+            faces = np.argmin(np.abs(planes), axis=1)
+        return np.take_along_axis(planes, faces[:, None], axis=1)[:, 0]
     return np.hypot(points[:, 0], points[:, 1]) - radius_at(spec, points[:, 2])
+
+
+def _assign_faces(spec: BoxSpec, points: np.ndarray, min_extent: float = 0.1) -> np.ndarray:
+    """Each point's face (0-3: east, west, north, south; -1: none) at the GPS alignment.
+
+    The nearest plane, kept only where the face is seen: its points must spread along
+    it over ``min_extent`` of the face's length. The column of points on a corner edge,
+    or a few mismatched points, are no view of the neighbouring face, and a plane fitted
+    to them alone would swing the roll about the face that is seen.
+    """
+    faces = np.argmin(np.abs(_box_planes(spec, points)), axis=1)
+    angle = math.radians(spec.rotation_deg)
+    along = np.where(faces < 2, points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle),
+                     points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle))
+    for face in range(4):
+        on_face = faces == face
+        length = spec.depth_m if face < 2 else spec.width_m
+        if on_face.sum() < 20 or np.ptp(np.quantile(along[on_face], [0.05, 0.95])) < min_extent * length:
+            faces[on_face] = -1
+    return faces
 
 
 def _correction(params: np.ndarray, pivot: np.ndarray, fits_yaw: bool) -> Similarity:
@@ -68,17 +106,35 @@ def _correction(params: np.ndarray, pivot: np.ndarray, fits_yaw: bool) -> Simila
     return Similarity(scale, rotation, pivot - scale * rotation @ pivot + np.array([tx, ty, 0.0]))
 
 
-def _solve(spec: StructureSpec, points: np.ndarray, pivot: np.ndarray, start: np.ndarray, fits_yaw: bool,
-           prior_sigma: np.ndarray, point_sigma: float) -> np.ndarray:
-    """Robust least squares over the correction parameters (soft-L1 on points, Gaussian priors)."""
-    prior_index = [0, 1, 3] if fits_yaw else [0, 1, 2]
+def _solve(spec: StructureSpec, points: np.ndarray, faces: np.ndarray | None, pivot: np.ndarray, start: np.ndarray,
+           fits_yaw: bool, prior_sigma: np.ndarray, point_sigma: float,
+           prior_centre: np.ndarray | None = None) -> np.ndarray:
+    """Robust least squares over the correction parameters (Cauchy on points, Gaussian priors).
+
+    The Cauchy loss is applied to the point residuals only, as the residual
+    ``sign(r) f sqrt(log(1 + (r/f)^2))`` whose square is scipy's Cauchy cost: robustified
+    priors (scipy's ``loss`` acts on every residual) grow only logarithmically, too weak
+    where a direction is unobservable, e.g. the scale when one pier face is seen. A
+    redescending loss rather than soft-L1, whose pull grows without bound: a few hundred
+    mismatched points then outweighed the priors and turned a one-face fit by 2 degrees.
+    """
+    prior_index = [0, 1, 3, 4, 5] if fits_yaw else [0, 1, 2, 3, 4]
+    centre = np.zeros(len(prior_index)) if prior_centre is None else prior_centre
+    f_scale = 3.0
 
     def residuals(params: np.ndarray) -> np.ndarray:
-        moved = _correction(params, pivot, fits_yaw).apply(points)
-        return np.concatenate([_surface_distance(spec, moved) / point_sigma,
-                               params[prior_index] / prior_sigma])
+        correction = _correction(params, pivot, fits_yaw)
+        # Distances in the input's units (divided by the scale): measured after the correction, the
+        # points' own scatter shrinks with the scale, so chi^2 fell as s^2 and pulled every fit small.
+        scaled = _surface_distance(spec, correction.apply(points), faces) / (correction.scale * point_sigma)
+        robust = np.sign(scaled) * f_scale * np.sqrt(np.log1p((scaled / f_scale) ** 2))
+        return np.concatenate([robust, (params[prior_index] - centre) / prior_sigma])
 
-    return least_squares(residuals, start, loss="soft_l1", f_scale=3.0, x_scale="jac").x
+    return least_squares(residuals, start, x_scale="jac").x
+
+
+def _subset(faces: np.ndarray | None, index: np.ndarray) -> np.ndarray | None:
+    return None if faces is None else faces[index]
 
 
 def _blocks(points: np.ndarray, count: int) -> np.ndarray:
@@ -92,10 +148,12 @@ def _blocks(points: np.ndarray, count: int) -> np.ndarray:
 
 
 def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: float, prior_tilt_sigma_deg: float,
-                  max_points: int = 4000, bootstrap: int = 40, seed: int = 0) -> ShapeFit:
+                  prior_position_sigma_m: float = 1.0, max_points: int = 4000, bootstrap: int = 40,
+                  seed: int = 0) -> ShapeFit:
     """Fit the design surface of ``spec`` to ENU-aligned ``points`` (n, 3); see the module docstring.
 
-    ``prior_*`` are the 1-sigma uncertainties of the GPS fit the points come from.
+    ``prior_*`` are the 1-sigma uncertainties of the GPS fit the points come from (scale:
+    relative; tilt: degrees; position: metres, of the horizontal translation).
     """
     rng = np.random.default_rng(seed)
     points = np.asarray(points, dtype=float)
@@ -104,25 +162,31 @@ def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: fl
     fits_yaw = isinstance(spec, BoxSpec)
     pivot = points.mean(axis=0)
     tilt_sigma = math.radians(max(prior_tilt_sigma_deg, 1e-3))
-    prior_sigma = np.array([tilt_sigma, tilt_sigma, max(prior_scale_sigma, 1e-5)])
+    prior_sigma = np.array([tilt_sigma, tilt_sigma, max(prior_scale_sigma, 1e-5), max(prior_position_sigma_m, 1e-4),
+                            max(prior_position_sigma_m, 1e-4)])
     start = np.zeros(6 if fits_yaw else 5)
-    # A loose pass, then passes that re-select the inliers (4 robust sigmas) and tighten the noise level.
-    params, point_sigma, keep = start, 0.02, np.ones(len(points), dtype=bool)
+    faces = _assign_faces(spec, points) if isinstance(spec, BoxSpec) else None
+    # Passes that re-select the inliers (4 robust sigmas) and tighten the noise level, from a loose 2 cm
+    # (FINDINGS.md: the GPS alignment leaves the points within a few centimetres of the design surface).
+    params, point_sigma = start, 0.02
+    keep = np.abs(_surface_distance(spec, points, faces)) < 4.0 * point_sigma
+    if faces is not None:
+        keep &= faces >= 0
     for _ in range(4):
-        params = _solve(spec, points[keep], pivot, params, fits_yaw, prior_sigma, point_sigma)
-        distance = _surface_distance(spec, _correction(params, pivot, fits_yaw).apply(points))
+        params = _solve(spec, points[keep], _subset(faces, keep), pivot, params, fits_yaw, prior_sigma, point_sigma)
+        distance = _surface_distance(spec, _correction(params, pivot, fits_yaw).apply(points), faces)
         point_sigma = max(1.4826 * float(np.median(np.abs(distance[keep]))), 1e-5)
-        keep = np.abs(distance) < 4.0 * point_sigma
-    inlier_points = points[keep]
+        keep = (np.abs(distance) < 4.0 * point_sigma) & (faces >= 0 if faces is not None else True)
+    inlier_points, inlier_faces = points[keep], _subset(faces, keep)
     correction = _correction(params, pivot, fits_yaw)
-    residual = _surface_distance(spec, correction.apply(inlier_points))
+    residual = _surface_distance(spec, correction.apply(inlier_points), inlier_faces)
     labels = _blocks(inlier_points, count=16)
     block_ids = np.unique(labels)
     scales, tilts = [], []
     for _ in range(bootstrap):
-        chosen = rng.choice(block_ids, len(block_ids), replace=True)
-        sample = np.concatenate([inlier_points[labels == b] for b in chosen])
-        replicate = _solve(spec, sample, pivot, params, fits_yaw, prior_sigma, point_sigma)
+        chosen = np.concatenate([np.flatnonzero(labels == b) for b in rng.choice(block_ids, len(block_ids))])
+        replicate = _solve(spec, inlier_points[chosen], _subset(inlier_faces, chosen), pivot, params, fits_yaw,
+                           prior_sigma, point_sigma, prior_centre=rng.normal(0.0, prior_sigma))
         scales.append(math.exp(replicate[3 if fits_yaw else 2] - params[3 if fits_yaw else 2]) - 1.0)
         tilts.append(math.degrees(math.hypot(replicate[0] - params[0], replicate[1] - params[1])))
     return ShapeFit(correction=correction, scale_sigma=float(np.std(scales)),

@@ -149,3 +149,27 @@ def test_bootstrap_spread_matches_the_analytic_scale_sigma():
     predicted, _ = bootstrap_spread(source, target, 0.01, samples=400)
     analytic = 0.01 / math.sqrt(np.sum((source - source.mean(axis=0)) ** 2))
     assert predicted == pytest.approx(analytic, rel=0.25)
+
+
+def test_one_pier_face_keeps_the_gps_scale_and_says_it_is_not_metric():
+    """One face fixes neither the scale nor the roll nor the position along it: those stay the GPS's.
+
+    Fitted as a box's distance field with soft-L1 on every residual, the points' own scatter
+    (smaller when the model shrinks) and a few hundred mismatched points overruled the priors: the
+    model came out 30 times too small, or turned by 2-6 degrees about the face's normal.
+    """
+    rng = np.random.default_rng(7)
+    pier = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=4.0)
+    points = face_point(pier, "south", rng.uniform(0, 1.2, 3000), rng.uniform(0.5, 2.5, 3000))
+    points += rng.normal(0, 0.0005, points.shape)
+    points[:200] += rng.normal(0, 0.3, (200, 3))  # mismatches, some of them just past the face's west edge
+    grid_u, grid_h = np.meshgrid(np.linspace(0.2, 1.0, 6), np.linspace(0.6, 2.4, 8))
+    cams = face_point(pier, "south", grid_u.ravel(), grid_h.ravel()) - [0, 0.8, 0]
+    names = [f"img{i:02d}.jpg" for i in range(len(cams))]
+    gps = cams + rng.normal(0, 0.035, cams.shape)
+    result = georegister(dict(zip(names, to_model(cams), strict=True)), dict(zip(names, gps, strict=True)),
+                         to_model(points), structure=pier)
+    scale, rotation, centre = errors(result.transform, cams)
+    assert abs(scale) < 2.0 * result.scale_uncertainty and result.scale_uncertainty > 0.003
+    assert not result.metric
+    assert rotation < 0.3 and centre < 0.04
