@@ -151,12 +151,21 @@ def _walk_faces(region: RegionSpec) -> list[str]:
     return [face for face in ring if face in chosen]
 
 
-def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: RegionSpec, standoff_m: float) -> Grid:
-    """Stops along each face (strips) and, between adjacent faces, an oblique corner column.
+MAX_CORNER_STEP_DEG = 30.0
+"""Largest change of view direction between neighbouring columns round a pier's corner.
 
-    The corner shot looks along the bisector of the two face normals at the edge, so the
-    edge itself is seen head-on by at least one image (seed 002 flies round towers only;
-    this is our extension for piers).
+With one corner column (45 degrees off each face) the pier scene's SfM broke into three
+models, face, corner and face: SIFT does not match a flat surface across 45 degrees of
+foreshortening. 30-degree steps (two corner columns) keep the flight one model."""
+
+
+def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: RegionSpec, standoff_m: float) -> Grid:
+    """Stops along each face (strips) and, between adjacent faces, oblique corner columns.
+
+    The corner columns stand on an arc round the edge at the standoff, looking at the
+    edge, in steps of at most :data:`MAX_CORNER_STEP_DEG` from one face's normal to the
+    next, so the edge is seen head-on and the two faces' strips are linked for SfM
+    (seed 002 flies round towers only; this is our extension for piers).
     """
     footprint_w, footprint_h = camera.footprint_m(standoff_m)
     horizontal = geometry.vertical_step_m(footprint_w, mission.overlap)  # same (1 - overlap) x extent rule
@@ -181,14 +190,17 @@ def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: Region
         is_last = position == len(faces) - 1
         adjacent = WALK[(WALK.index(face) + 1) % 4] == following
         if mission.corner_shots and adjacent and (not is_last or len(faces) == 4):
-            bisector = normal + face_normal(spec, following)
-            bisector /= np.linalg.norm(bisector)
-            column = len(columns)
-            corner_columns += 1
             edge = face_point(spec, face, width, 0.0)
-            columns.append([Stop(edge + np.array([0, 0, h]) + standoff_m * bisector, edge + np.array([0, 0, h]),
-                                 heading_towards_deg(-bisector[:2]), 0.0, column, row, kind="corner")
-                            for row, h in enumerate(heights)])
+            steps = math.ceil(90.0 / MAX_CORNER_STEP_DEG)
+            for step in range(1, steps):
+                # Adjacent face normals are perpendicular: cos/sin of the turn mix them into a unit vector.
+                turn = math.radians(90.0 * step / steps)
+                direction = math.cos(turn) * normal + math.sin(turn) * face_normal(spec, following)
+                column = len(columns)
+                corner_columns += 1
+                columns.append([Stop(edge + np.array([0, 0, h]) + standoff_m * direction, edge + np.array([0, 0, h]),
+                                     heading_towards_deg(-direction[:2]), 0.0, column, row, kind="corner")
+                                for row, h in enumerate(heights)])
     spacing = max(spacings)
     return Grid(
         stops=_order(columns, mission.scheme),

@@ -261,7 +261,8 @@ def _align(model: pycolmap.Reconstruction, merged: pycolmap.Reconstruction, shar
 def _add_images(merged: pycolmap.Reconstruction, model: pycolmap.Reconstruction, skip: set[str]) -> list[str]:
     """Copy the registered images of ``model`` (already transformed) not in ``skip`` into ``merged``, points dropped.
 
-    Image, frame, camera and rig ids are the shared database's in every band, so they carry over.
+    Image, frame, camera and rig ids are the shared database's in every band (and in every
+    model of one mapping), so they carry over.
     """
     added = []
     for image in model.images.values():
@@ -283,6 +284,19 @@ def _add_images(merged: pycolmap.Reconstruction, model: pycolmap.Reconstruction,
         merged.add_image(copy)
         merged.register_frame(frame.frame_id)
         added.append(image.name)
+    return added
+
+
+def join_model(merged: pycolmap.Reconstruction, model: pycolmap.Reconstruction) -> list[str]:
+    """Add a disjoint ``model`` of the same database (already in ``merged``'s frame) with its points.
+
+    For models that share no image (two faces of a pier the mapper could not link), so
+    nothing ties them but the frame both were brought into; no bundle adjustment joins them.
+    Returns the names of the images added.
+    """
+    added = _add_images(merged, model, {img.name for img in merged.images.values()})
+    for point in model.points3D.values():
+        merged.add_point3D(point.xyz, point.track, point.color)
     return added
 
 

@@ -13,7 +13,8 @@
   FINDINGS.md (once in six runs it mis-posed an image by 26 deg with a negative focal
   length and a normal-looking mean error), its model is validated and replaced by an
   incremental one when it fails.
-- Several models: the largest is kept, the others are reported; images in none are
+- Several models: the largest is kept, the others are handed on (the sfm stage joins
+  those it can georegister on their own) and reported; images in none are
   listed as unregistered.
 - Chunked mapping of a tall structure (``chunk_height_m``): features and matches stay
   global, the incremental mapping runs per vertical band in parallel and the bands are
@@ -104,6 +105,8 @@ class SfmResult:
     mapper: str
     timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    others: list[pycolmap.Reconstruction] = field(default_factory=list)
+    """The models that were not kept, largest first (the sfm stage joins those it can georegister)."""
 
 
 def choose_matching(options: SfmOptions, count: int, have_positions: bool, ordered: bool) -> str:
@@ -324,4 +327,4 @@ def run_sfm(image_dir: Path, names: list[str], cameras: dict[str, CameraPrior], 
     registered = sorted(img.name for img in kept.images.values() if img.has_pose) if kept else []
     unregistered = sorted(set(names) - set(registered))
     return SfmResult(kept, registered, unregistered, [r.num_reg_images() for r in ordered[1:]], matching, mapper,
-                     timings, notes)
+                     timings, notes, others=ordered[1:])

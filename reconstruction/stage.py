@@ -26,6 +26,7 @@ from pipeline.job import JobSpec
 from pipeline.runner import run_job
 from pipeline.stages import Stage, StageContext, chain, register
 from pipeline.workspace import Workspace
+from reconstruction.chunks import join_model
 from reconstruction.frames import Frame, FrameSettings, read_selected, select_images, select_video, write_rows
 from reconstruction.georegister import ControlPoint, GeoOptions, Georegistration, georegister, triangulate
 from reconstruction.keyframes import KeyframeOptions
@@ -106,6 +107,12 @@ class SfmStageOptions(BaseModel):
     """Height shared by consecutive bands; two or three rows of stops (below ``chunk_height_m``)."""
     chunk_workers: Annotated[int, Field(ge=1)] = 2
     """Bands mapped at once on this machine; on the Ray executor every band is a Ray task."""
+    join_models: bool = True
+    """When mapping leaves several models (a pier's faces the matcher could not link across a corner),
+    georegister each on its own and join those that fit (residual within ``max_residual_m``) into the
+    kept model's ENU frame. Nothing but the GPS (and the structure) ties them: see ``joined_models``."""
+    join_min_images: Annotated[int, Field(ge=3)] = 6
+    """Smallest other model joined: GPS over fewer images places it too loosely."""
 
 
 def camera_prior(frame: Frame, spec: CameraSpec | None) -> CameraPrior:
@@ -172,6 +179,36 @@ def _model_stats(reconstruction: pycolmap.Reconstruction) -> tuple[np.ndarray, f
             float(reconstruction.compute_mean_track_length()))
 
 
+def _join_other_models(reconstruction: pycolmap.Reconstruction, others: list[pycolmap.Reconstruction],
+                       positions: dict[str, np.ndarray], structure: Any, geo_options: GeoOptions,
+                       min_images: int, log: Any) -> list[dict[str, Any]]:
+    """Georegister each other model on its own and join into ``reconstruction`` (ENU) the ones that fit.
+
+    Returns one report per model tried: its images, its georegistration and whether it was joined.
+    """
+    reports = []
+    for model in others:
+        centres = {img.name: img.projection_center() for img in model.images.values() if img.has_pose}
+        report: dict[str, Any] = {"images": len(centres), "joined": False}
+        if len(centres) < min_images or sum(name in positions for name in centres) < 3:
+            report["reason"] = f"{len(centres)} images, {sum(n in positions for n in centres)} with positions"
+            reports.append(report)
+            continue
+        geo = georegister(centres, positions, _model_stats(model)[0], structure=structure, options=geo_options)
+        report["georegistration"] = geo.to_stats()
+        if geo.residual_rms_m is not None and geo.residual_rms_m <= geo_options.max_residual_m:
+            model.transform(pycolmap.Sim3d(geo.transform.matrix()))
+            report["joined"] = True
+            report["names"] = join_model(reconstruction, model)
+            log.warning("sfm: a second model of %d images joined by its own georegistration (%s, residual "
+                        "%.3f m): nothing but the positions ties it to the kept one", len(centres), geo.method,
+                        geo.residual_rms_m)
+        else:
+            report["reason"] = geo.reason
+        reports.append(report)
+    return reports
+
+
 def sfm_stage(ctx: StageContext) -> list[Path]:
     """SfM of the selected frames, georegistration into ENU, ``sfm/stats.json``."""
     options: SfmStageOptions = ctx.options
@@ -198,20 +235,25 @@ def sfm_stage(ctx: StageContext) -> list[Path]:
                         f"model ({result.matching} matching)")
     for note in result.notes:
         ctx.log.warning(note)
-    if result.unregistered:
-        ctx.log.warning("%d image(s) not registered: %s", len(result.unregistered),
-                        ", ".join(result.unregistered[:10]))
     begin_geo = time.perf_counter()
     points, _, _ = _model_stats(reconstruction)
     reference = frames_stats.get("reference")
     control = _control_points(ctx.job.inputs.gcp, reconstruction, reference) if ctx.job.inputs.gcp else []
     centres = {img.name: img.projection_center() for img in reconstruction.images.values() if img.has_pose}
-    geo: Georegistration = georegister(
-        centres, positions, points, structure=ctx.job.structure if options.use_structure else None, control=control,
-        options=GeoOptions(gps_sigma_m=options.gps_sigma_m, gcp_sigma_m=options.gcp_sigma_m,
-                           max_scale_uncertainty=options.max_scale_uncertainty, max_residual_m=options.max_residual_m,
-                           pin_axis=options.pin_axis, seed=options.seed))
+    structure = ctx.job.structure if options.use_structure else None
+    geo_options = GeoOptions(gps_sigma_m=options.gps_sigma_m, gcp_sigma_m=options.gcp_sigma_m,
+                             max_scale_uncertainty=options.max_scale_uncertainty,
+                             max_residual_m=options.max_residual_m, pin_axis=options.pin_axis, seed=options.seed)
+    geo: Georegistration = georegister(centres, positions, points, structure=structure, control=control,
+                                       options=geo_options)
     reconstruction.transform(pycolmap.Sim3d(geo.transform.matrix()))
+    joined = (_join_other_models(reconstruction, result.others, positions, structure, geo_options,
+                                 options.join_min_images, ctx.log)
+              if options.join_models and geo.method.startswith("gps") and result.others else [])
+    registered = sorted(img.name for img in reconstruction.images.values() if img.has_pose)
+    unregistered = sorted(set(names) - set(registered))
+    if unregistered:
+        ctx.log.warning("%d image(s) not registered: %s", len(unregistered), ", ".join(unregistered[:10]))
     timings = {k: round(v, 3) for k, v in result.timings_s.items()}
     timings["georegister"] = round(time.perf_counter() - begin_geo, 3)
     model_dir = ctx.out_dir / "model"
@@ -221,15 +263,15 @@ def sfm_stage(ctx: StageContext) -> list[Path]:
     timings["total"] = round(time.perf_counter() - begin, 3)
     stats: dict[str, Any] = {
         "schema": SFM_STATS_SCHEMA, "images_in": int(frames_stats["inputs"]), "images_used": len(names),
-        "registered": len(result.registered), "unregistered": result.unregistered,
-        "models": 1 + len(result.other_models), "other_models": result.other_models,
+        "registered": len(registered), "unregistered": unregistered,
+        "models": 1 + len(result.other_models), "other_models": result.other_models, "joined_models": joined,
         "mean_reprojection_error_px": mean_error, "points": reconstruction.num_points3D(),
         "mean_track_length": track_length, "matching": result.matching, "mapper": result.mapper,
         "cameras": reconstruction.num_cameras(), "notes": result.notes,
         "frame": "ENU" if geo.method != "none" else "model", "origin": reference,
         "georegistration": geo.to_stats(), "timings_s": timings}
     write_json_atomic(ctx.out_dir / "stats.json", stats)
-    ctx.log.info("sfm: %d/%d registered, %.2f px, georegistration %s (metric: %s)", len(result.registered),
+    ctx.log.info("sfm: %d/%d registered, %.2f px, georegistration %s (metric: %s)", len(registered),
                  len(names), mean_error, geo.method, geo.metric)
     return [ctx.out_dir / "database.db", ctx.out_dir / "stats.json", *sorted(model_dir.iterdir())]
 

@@ -94,17 +94,19 @@ def test_box_pier_strips_and_corner_shots():
     plan = make_plan(pier)
     d = plan.derived
     corners = [wp for wp in plan.waypoints if wp.kind == "corner"]
-    # South then east are adjacent: one corner column between them.
-    assert d["corner_columns"] == 1
-    assert len(corners) == d["rows"]
+    # South then east are adjacent: two corner columns between them, 30 and 60 degrees round the edge.
+    assert d["corner_columns"] == 2
+    assert len(corners) == 2 * d["rows"]
     # Footprint 6.17 mm x 0.8 m / 4.5 mm = 1.0969 m; 40 % of it = 0.4388 m per strip:
-    # south (2.0 m) -> ceil(4.56) + 1 = 6 columns, east (1.2 m) -> ceil(2.73) + 1 = 4 columns, + 1 corner.
-    assert d["columns"] == 6 + 4 + 1
+    # south (2.0 m) -> ceil(4.56) + 1 = 6 columns, east (1.2 m) -> ceil(2.73) + 1 = 4 columns, + 2 corner.
+    assert d["columns"] == 6 + 4 + 2
     south = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.y < -0.6]
     assert south and all(wp.heading_deg == pytest.approx(0.0) for wp in south)
     east = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.x > 1.0]
     assert east and all(wp.heading_deg == pytest.approx(270.0) for wp in east)
-    assert all(wp.heading_deg == pytest.approx(315.0) for wp in corners)
+    assert sorted({round(wp.heading_deg, 6) for wp in corners}) == [300.0, 330.0]
+    edge = np.array([1.0, -0.6])  # the south-east edge
+    assert all(math.hypot(wp.x - edge[0], wp.y - edge[1]) == pytest.approx(0.8) for wp in corners)
     assert _route_clearances(plan, pier.structure).min() >= 0.5 - 1e-3
 
 

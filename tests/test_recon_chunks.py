@@ -22,7 +22,7 @@ from flightplan.planner import make_plan
 from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from pipeline.errors import UserError
-from reconstruction.chunks import _align, chunk_threads, plan_chunks
+from reconstruction.chunks import _align, chunk_threads, join_model, plan_chunks
 from reconstruction.sfm import CameraPrior, SfmOptions, run_sfm
 from reconstruction.similarity import Similarity, umeyama
 from reconstruction.stage import reconstruct
@@ -121,6 +121,30 @@ def test_the_band_alignment_recovers_a_similarity_from_one_column_of_cameras():
     centres_only = umeyama(*(np.array([m.find_image_with_name(n).projection_center() for n in names[1:]])
                              for m in (band, merged)))
     assert not np.allclose(centres_only.rotation, known.rotation.T, atol=1e-3)  # what the axes add
+
+
+def test_a_disjoint_model_joins_with_its_poses_and_points(tmp_path):
+    """Two models of one mapping (disjoint images, one database's ids), the second already in the first's frame."""
+    full = pycolmap.synthesize_dataset(pycolmap.SyntheticDatasetOptions(
+        num_rigs=1, num_cameras_per_rig=1, num_frames_per_rig=10, num_points3D=80))
+    first, second = pycolmap.Reconstruction(full), pycolmap.Reconstruction(full)
+    frames = sorted(full.frames)
+    for frame in frames[5:]:
+        first.deregister_frame(frame)
+    for frame in frames[:5]:
+        second.deregister_frame(frame)
+    first.write_binary(tmp_path)  # as the mapper leaves it: only its registered images
+    kept = pycolmap.Reconstruction(tmp_path)
+    second_points = [point.xyz for point in second.points3D.values()]
+    added = join_model(kept, second)
+    assert sorted(added) == sorted(second.images[i].name for i in second.reg_image_ids())
+    assert kept.num_reg_images() == 10 and kept.num_points3D() == first.num_points3D() + len(second_points)
+    for image in second.images.values():
+        if image.has_pose:
+            joined = kept.find_image_with_name(image.name)
+            assert np.allclose(joined.cam_from_world().matrix(), image.cam_from_world().matrix())
+    joined_points = np.array([point.xyz for point in kept.points3D.values()])
+    assert all(np.min(np.linalg.norm(joined_points - xyz, axis=1)) < 1e-12 for xyz in second_points)
 
 
 def test_chunked_mapping_without_positions_names_the_option(tmp_path):
