@@ -58,6 +58,9 @@ class ProjectionOptions(BaseModel):
     """Shorter side paths of the skeleton are spurs, not branches."""
     min_length_mm: float = Field(10.0, ge=0)
     """Cracks shorter than this after the merge are dropped as speckle."""
+    min_length_to_width: float = Field(10.0, ge=0)
+    """Cracks shorter than this many times their median width are pores or spalling, not cracks (the
+    demo's one false crack was a 20 mm long pore 3.1 mm wide, 6.5; its true cracks measured 59 to 282)."""
     joint_min_length_gsd: float = Field(100.0, gt=0)
     """A straight level or plumb line at least this long ..."""
     joint_max_rms_gsd: float = Field(1.0, ge=0)
@@ -158,8 +161,12 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
     kept = [m for m in merged if _length_mm(m) >= options.min_length_mm and m not in lines]
     timings["merge"] = time.perf_counter() - merge_begin
-    records = [crack_record(f"C{number:03d}", crack, structure, gsd_mm, _seen_in(views, caster, crack.main))
-               for number, crack in enumerate(sorted(kept, key=lambda m: (-_length_mm(m))), start=1)]
+    measured = [crack_record("", crack, structure, gsd_mm, _seen_in(views, caster, crack.main))
+                for crack in sorted(kept, key=lambda m: (-_length_mm(m)))]
+    records = [record for record in measured
+               if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
+    for number, record in enumerate(records, start=1):
+        record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
     document: dict[str, Any] = {"schema": CRACKS_SCHEMA, "frame": "ENU", "gsd_mm": round(gsd_mm, 5),
                                 "cracks": records}
@@ -169,7 +176,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
              "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(lines),
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
-             "dropped_short": len(merged) - len(kept) - len(lines), "cracks": len(records), "gsd_mm": gsd_mm,
+             "dropped_short": len(merged) - len(kept) - len(lines), "dropped_stubby": len(measured) - len(records),
+             "cracks": len(records), "gsd_mm": gsd_mm,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / "cracks.json", document), write_json_atomic(out_dir / "stats.json", stats)]

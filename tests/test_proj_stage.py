@@ -140,3 +140,25 @@ def test_cameras_that_see_no_mesh_are_an_error(mission, tmp_path):
     box.export(far)
     with pytest.raises(UserError, match="no camera sees the mesh"):
         project_cracks(data / "truth", far, features, tmp_path / "out")
+
+
+def test_a_pore_is_not_a_crack(mission, tmp_path):
+    """A 15 mm long, 4 mm wide dark pit (length 3.75 widths) among the true cracks: dropped, the cracks kept."""
+    data, truth, _, _ = mission
+    azimuth = np.radians(30.0)
+    centre = np.array([1.75 * np.sin(azimuth), 1.75 * np.cos(azimuth), 1.3])
+    along = np.array([0.0, 0.0, 0.0075])
+    pore = {"id": "pore", "polyline_m": np.linspace(centre - along, centre + along, 16).tolist(),
+            "widths_mm": [4.0] * 16}
+    features = tmp_path / "features"
+    features.mkdir()
+    write_true_features(data, {"cracks": [*truth["cracks"], pore]}, features)
+    found = {}
+    for ratio in (0.0, 10.0):
+        written = project_cracks(data / "truth", data / "truth" / "structure.ply", features, tmp_path / str(ratio),
+                                 options=ProjectionOptions(min_length_mm=5, min_length_to_width=ratio))
+        found[ratio] = json.loads(written[0].read_text())["cracks"], json.loads(written[1].read_text())
+    assert len(found[0.0][0]) == len(truth["cracks"]) + 1  # without the rule the pore is reported
+    assert len(found[10.0][0]) == len(truth["cracks"]) and found[10.0][1]["dropped_stubby"] == 1
+    assert [c["id"] for c in found[10.0][0]] == [f"C{k:03d}" for k in range(1, len(truth["cracks"]) + 1)]
+    assert evaluate({"cracks": found[10.0][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0

@@ -1,6 +1,9 @@
 """Benchmark: ``towerscan demo`` wall time per stage and its accuracy (issue 9: goal under 10 minutes on 2 cores).
 
-usage: python tests/benchmarks/bench_demo.py [OUT.json] [-w WORK] [--scale 0.5] [--max-images N]
+usage: python tests/benchmarks/bench_demo.py [OUT.json] [-w WORK] [--scene SCENE] [--scale 0.5] [--max-images N]
+
+``--scene``: another simulator scene, e.g. ``tests/benchmarks/scenes/wide_cracks.yaml`` (cracks 2-4 GSD
+wide, where the packaged scene has none, so the width error can be measured) or the pier.
 
 Runs :func:`workflows.demo.run_demo` (the README's first command after set-up) in WORK
 (default: a temporary folder) and prints the seconds of each step, the total and the
@@ -28,13 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", nargs="?", type=Path, default=Path("bench_demo.json"))
     parser.add_argument("-w", "--work", type=Path, default=None)
+    parser.add_argument("--scene", type=Path, default=None, help="simulator scene (default: the packaged one)")
     parser.add_argument("--scale", type=float, default=0.5)
     parser.add_argument("--max-images", type=int, default=None)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_demo_") as scratch:
         work = args.work or Path(scratch) / "demo"
         begin = time.perf_counter()
-        steps = run_demo(work, scale=args.scale, max_images=args.max_images)
+        steps = run_demo(work, scene=args.scene, scale=args.scale, max_images=args.max_images)
         total = time.perf_counter() - begin
         evaluation_path = work / "evaluation.json"
         evaluation = json.loads(evaluation_path.read_text()) if evaluation_path.exists() else {}
