@@ -103,13 +103,19 @@ class PlacedPoints:
         return found
 
 
+Oblique = Callable[[np.ndarray, PosedCamera], np.ndarray]
+"""(points (n, 3), view) -> (n,) True where the view sees the points too obliquely to place a crack."""
+
+
 def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
                      placed: PlacedPoints | None, duplicate_tolerance_m: float,
-                     reject: Callable[[np.ndarray], bool] | None = None) -> ImageProjection:
+                     reject: Callable[[np.ndarray], bool] | None = None,
+                     oblique: Oblique | None = None) -> ImageProjection:
     """Cast one image's segments; drop points within ``duplicate_tolerance_m`` of points already ``placed``.
 
     ``reject`` (a joint test) marks a whole segment as a joint from its hits; it is still
     placed, so the next image's pieces of the same joint are recognised as repeats.
+    ``oblique`` drops hits the view sees too obliquely (beyond the mesh's own grazing flag).
     """
     pieces: list[Piece] = []
     rays = hits_total = duplicates = rejected = 0
@@ -121,6 +127,8 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
         pair_px, pair_mm = _pair_widths_mm(view, caster, segment.get("pairs", []))
         rays += len(skeleton) + 2 * len(segment.get("pairs", []))
         keep = hits.ok
+        if oblique is not None and keep.any():
+            keep = keep & ~oblique(np.where(keep[:, None], hits.points, 0.0), view)
         hits_total += int(keep.sum())
         if not keep.any() or len(pair_mm) == 0:
             continue
@@ -142,7 +150,8 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
 
 def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dict], caster: MeshCaster,
                           duplicate_tolerance_m: float, incremental: bool = True, progress=None,
-                          reject: Callable[[np.ndarray], bool] | None = None) -> tuple[list[Piece], dict[str, int]]:
+                          reject: Callable[[np.ndarray], bool] | None = None,
+                          oblique: Oblique | None = None) -> tuple[list[Piece], dict[str, int]]:
     """Project every image's features in flight order (sorted names); return the pieces and counts.
 
     With ``incremental`` False every point of every image is kept (the full projection the
@@ -154,7 +163,8 @@ def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dic
     for name in sorted(features):
         if name not in views:
             continue
-        result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject)
+        result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject,
+                                  oblique)
         pieces += result.pieces
         if placed is not None:
             for piece in result.pieces:

@@ -26,6 +26,7 @@ from pipeline.atomic import write_json_atomic
 from pipeline.errors import UserError
 from pipeline.stages import Stage, StageContext, register
 from pipeline.workspace import Workspace
+from projection.design import along_box_edge, oblique
 from projection.joints import JointFilter, is_joint
 from projection.measure import crack_record
 from projection.merge import merge_pieces
@@ -66,8 +67,15 @@ class ProjectionOptions(BaseModel):
     joint_max_rms_gsd: float = Field(1.0, ge=0)
     """... and no more crooked than this (RMS off its line) is a joint or formwork line, not a crack."""
     joint_filter: bool = True
-    grazing_limit_deg: float = Field(75.0, gt=0, le=90)
-    """Hits more oblique than this are not used to place a crack."""
+    edge_band_gsd: float = Field(30.0, ge=0)
+    """On a box: cracks lying mostly this close to a vertical edge, along it, are the silhouette or the
+    chamfer's shadow (projection.design); 0 turns the test off."""
+    grazing_limit_deg: float = Field(55.0, gt=0, le=90)
+    """Hits more oblique than this are not used to place a crack: across the view the surface is
+    resolved cos(angle) as finely (0.57 at 55 degrees). A pier's corner columns see the far face at
+    60 degrees, for the SfM's sake; on the simulated pier the cracks placed from there were
+    artefacts, 30-80 mm wide. The tower's views reach about 52 degrees at their sides. Checked on the
+    mesh and, where the job names a structure, on its design surface (the mesh rounds corners off)."""
 
 
 def load_views(model_dir: Path) -> dict[str, PosedCamera]:
@@ -84,15 +92,17 @@ def load_views(model_dir: Path) -> dict[str, PosedCamera]:
     return views
 
 
-def load_mesh(path: Path) -> MeshCaster:
-    """A ray caster over the mesh file (PLY, OBJ, GLB...); an empty or unreadable mesh is a :class:`UserError`."""
+def load_mesh(path: Path, grazing_limit_deg: float = 75.0) -> MeshCaster:
+    """A ray caster over the mesh file (PLY, OBJ, GLB...); an empty or unreadable mesh is a :class:`UserError`.
+
+    Hits more oblique than ``grazing_limit_deg`` are flagged ``grazing`` (not ``ok``)."""
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as err:
         raise UserError(f"{path}: cannot read the mesh: {err}") from err
     if len(mesh.faces) == 0:
         raise UserError(f"{path}: the mesh has no triangles")
-    return MeshCaster(mesh.vertices, mesh.faces)
+    return MeshCaster(mesh.vertices, mesh.faces, grazing_limit_deg)
 
 
 def load_features(features_dir: Path) -> dict[str, dict]:
@@ -139,7 +149,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     options = options or ProjectionOptions()
     begin = time.perf_counter()
     views = load_views(model_dir)
-    caster = load_mesh(mesh_path)
+    caster = load_mesh(mesh_path, options.grazing_limit_deg)
     features = load_features(features_dir)
     missing = sorted(name for name in views if name not in features)
     if missing:
@@ -150,8 +160,11 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
         limits = JointFilter(options.joint_min_length_gsd * gsd_m, options.joint_max_rms_gsd * gsd_m)
         reject = (lambda points: is_joint(points, structure, limits)) if options.joint_filter else None
+        too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
+                       if structure is not None else None)
         pieces, counts = project_incrementally(views, features, caster, options.duplicate_tolerance_gsd * gsd_m,
-                                               options.incremental, progress=lambda _: bar.update(), reject=reject)
+                                               options.incremental, progress=lambda _: bar.update(), reject=reject,
+                                               oblique=too_oblique)
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
@@ -159,7 +172,9 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
                           options.min_branch_mm / 1e3, options.gap_gsd * gsd_m)
     # Joints assembled from short pieces only show as a line after the merge: test again.
     lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
-    kept = [m for m in merged if _length_mm(m) >= options.min_length_mm and m not in lines]
+    edges = [m for m in merged if along_box_edge(structure, m.main, options.edge_band_gsd * gsd_m)]
+    rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
+    kept = [m for m in merged if _length_mm(m) >= options.min_length_mm and id(m) not in rejected]
     timings["merge"] = time.perf_counter() - merge_begin
     measured = [crack_record("", crack, structure, gsd_mm, _seen_in(views, caster, crack.main))
                 for crack in sorted(kept, key=lambda m: (-_length_mm(m)))]
@@ -176,7 +191,9 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
              "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(lines),
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
-             "dropped_short": len(merged) - len(kept) - len(lines), "dropped_stubby": len(measured) - len(records),
+             "edge_lines_rejected": len(edges),
+             "dropped_short": len([m for m in merged if _length_mm(m) < options.min_length_mm]),
+             "dropped_stubby": len(measured) - len(records),
              "cracks": len(records), "gsd_mm": gsd_mm,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
