@@ -13,7 +13,9 @@ Each step is a function of its own:
    ones by PCA of their pixel coordinates (Wang and Hu 2017, as seed 002 cites);
 6. :func:`joint_lines` and :func:`drop_on_lines` — the whole image's long horizontal and
    vertical dark bands (joints between segments, formwork lines); a crack component lying
-   mostly on one is such a line, found by the CNN over a stretch too short for step 3.
+   mostly on one is such a line, found by the CNN over a stretch too short for step 3;
+7. :func:`segmentation.valley.drop_steps` — a component darker than the surface on one
+   side only is a step (a silhouette edge against the background), not a crack.
 The seed's equations did not survive extraction; the criteria are re-derived here and
 say so where they are defined.
 """
@@ -27,6 +29,7 @@ import numpy as np
 from skimage.filters import threshold_otsu
 
 from segmentation.tiling import GridGeometry
+from segmentation.valley import drop_steps
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -70,6 +73,13 @@ class RefineConfig:
     """Joint lines: black-hat kernel (px at up to 1500 px of image width), wider than a joint."""
     joint_max_share: float = 0.5
     """Joint lines: a crack component with more of its pixels than this on a joint line is the line."""
+    min_valley_symmetry: float | None = 0.5
+    """Valley test (:mod:`segmentation.valley`): a component whose two sides rise from it less evenly
+    than this (median min/max of the two rises) is a step, e.g. a pier's silhouette against the ground,
+    not a crack; None turns the test off. On the simulated pier, the silhouette components scored
+    0.08-0.45 and the crack's 0.59-0.85."""
+    valley_margin_px: float = 3.0
+    """Valley test: the sides are sampled this far beyond the component's local half-width."""
 
 
 def grid_components(aoi: np.ndarray) -> tuple[int, np.ndarray]:
@@ -316,6 +326,9 @@ def refine(
     on_joints = 0
     if config.joint_run_fraction and mask.any():
         mask, on_joints = drop_on_lines(mask, joint_lines(gray, config), config.joint_max_share)
+    steps = 0
+    if config.min_valley_symmetry is not None and mask.any():
+        mask, steps = drop_steps(gray, mask, config.min_valley_symmetry, config.valley_margin_px)
     stats = {"aoi_cells": int(aoi_cells.sum()), "otsu_thresholds": thresholds, "crack_px": int(mask.sum()),
-             "joint_components_dropped": on_joints}
+             "joint_components_dropped": on_joints, "step_components_dropped": steps}
     return mask, stats
