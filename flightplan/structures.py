@@ -54,12 +54,17 @@ def round_normal(spec: RoundSpec, azimuth_deg: np.ndarray | float) -> np.ndarray
                                         np.full_like(azimuth, math.sin(beta))), axis=-1)
 
 
-def _rotate_clockwise(xy: np.ndarray, rotation_deg: float) -> np.ndarray:
+def rotate_clockwise(xy: np.ndarray, rotation_deg: float) -> np.ndarray:
     """Rotate (x, y) vectors clockwise seen from above (north towards east) by ``rotation_deg``."""
     angle = math.radians(rotation_deg)
     cos_r, sin_r = math.cos(angle), math.sin(angle)
     x, y = xy[..., 0], xy[..., 1]
     return np.stack([x * cos_r + y * sin_r, -x * sin_r + y * cos_r], axis=-1)
+
+
+def box_frame_xy(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
+    """(..., 2) x, y of ENU points (..., >= 2) in the box's own frame: its clockwise rotation undone."""
+    return rotate_clockwise(np.asarray(points, dtype=float)[..., :2], -spec.rotation_deg)
 
 
 def face_width_m(spec: BoxSpec, face: str) -> float:
@@ -89,7 +94,7 @@ def face_point(spec: BoxSpec, face: str, u_m: np.ndarray | float, height_m: np.n
     """ENU point(s) on a box face at (u, height); shape (..., 3)."""
     origin, along, _ = _face_frame(spec, face)
     u = np.asarray(u_m, dtype=float)[..., None]
-    xy = _rotate_clockwise(origin + u * along, spec.rotation_deg)
+    xy = rotate_clockwise(origin + u * along, spec.rotation_deg)
     height = np.broadcast_to(np.asarray(height_m, dtype=float), xy.shape[:-1])
     return np.concatenate([xy, height[..., None]], axis=-1)
 
@@ -97,13 +102,13 @@ def face_point(spec: BoxSpec, face: str, u_m: np.ndarray | float, height_m: np.n
 def face_normal(spec: BoxSpec, face: str) -> np.ndarray:
     """Outward unit normal of a box face in ENU."""
     _, _, normal = _face_frame(spec, face)
-    return np.append(_rotate_clockwise(normal, spec.rotation_deg), 0.0)
+    return np.append(rotate_clockwise(normal, spec.rotation_deg), 0.0)
 
 
 def face_direction(spec: BoxSpec, face: str) -> np.ndarray:
     """Unit ENU vector of increasing ``u_m`` along a face."""
     _, along, _ = _face_frame(spec, face)
-    return np.append(_rotate_clockwise(along, spec.rotation_deg), 0.0)
+    return np.append(rotate_clockwise(along, spec.rotation_deg), 0.0)
 
 
 def heading_towards_deg(direction_xy: np.ndarray) -> float:

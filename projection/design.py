@@ -21,33 +21,21 @@ import math
 import numpy as np
 
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import cone_half_angle
+from flightplan.structures import box_frame_xy, cone_half_angle, rotate_clockwise
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
-
-
-def _box_frame(spec: BoxSpec, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x, y of ENU points in the box's own frame (its clockwise rotation undone)."""
-    angle = math.radians(spec.rotation_deg)
-    x = points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle)
-    y = points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle)
-    return x, y
 
 
 def design_normals(structure: StructureSpec, points: np.ndarray) -> np.ndarray:
     """(n, 3) outward unit normals of the design surface at (or nearest to) ENU ``points`` (n, 3)."""
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     if isinstance(structure, BoxSpec):
-        x, y = _box_frame(structure, points)
+        x, y = box_frame_xy(structure, points).T
         # The face whose plane is nearest, as projection.measure assigns faces (relative to the half-sizes).
         on_x = np.abs(x) / structure.width_m > np.abs(y) / structure.depth_m
         local = np.where(on_x[:, None], np.stack([np.sign(x), np.zeros_like(x)], axis=1),
                          np.stack([np.zeros_like(y), np.sign(y)], axis=1))
-        angle = math.radians(structure.rotation_deg)
-        # Back to ENU: the inverse of _box_frame's turn.
-        east = local[:, 0] * math.cos(angle) + local[:, 1] * math.sin(angle)
-        north = -local[:, 0] * math.sin(angle) + local[:, 1] * math.cos(angle)
-        return np.stack([east, north, np.zeros(len(points))], axis=1)
+        return np.concatenate([rotate_clockwise(local, structure.rotation_deg), np.zeros((len(points), 1))], axis=1)
     radial = points[:, :2] / np.maximum(np.linalg.norm(points[:, :2], axis=1, keepdims=True), 1e-12)
     # A frustum's wall leans in by its half-angle: the normal tilts up by the same angle.
     half_angle = cone_half_angle(structure)
@@ -64,7 +52,7 @@ def oblique(structure: StructureSpec, points: np.ndarray, centre: np.ndarray, li
 
 def edge_distance_m(structure: BoxSpec, points: np.ndarray) -> np.ndarray:
     """(n,) horizontal distance (m) of surface points to the box's nearest vertical edge."""
-    x, y = _box_frame(structure, np.asarray(points, dtype=float).reshape(-1, 3))
+    x, y = box_frame_xy(structure, np.asarray(points, dtype=float).reshape(-1, 3)).T
     return np.hypot(np.abs(x) - structure.width_m / 2.0, np.abs(y) - structure.depth_m / 2.0)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from flightplan.sim.chart import chart_for
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import FACES
+from flightplan.structures import FACES, box_frame_xy
 from projection.merge import MergedCrack
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
@@ -42,9 +42,7 @@ def orientation(main: np.ndarray, branched: bool) -> str:
 
 def _box_face(spec: BoxSpec, point: np.ndarray) -> int:
     """Index in ``FACES`` of the box face a surface point lies on (the pier's frame, rotation undone)."""
-    angle = math.radians(spec.rotation_deg)
-    x = point[0] * math.cos(angle) - point[1] * math.sin(angle)
-    y = point[0] * math.sin(angle) + point[1] * math.cos(angle)
+    x, y = box_frame_xy(spec, point)
     if abs(x) / spec.width_m > abs(y) / spec.depth_m:
         return FACES.index("east" if x > 0 else "west")
     return FACES.index("north" if y > 0 else "south")

@@ -28,7 +28,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import radius_at
+from flightplan.structures import box_frame_xy, radius_at
 from reconstruction.similarity import Similarity
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
@@ -53,10 +53,7 @@ class ShapeFit:
 
 def _box_planes(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
     """Signed distances (n, 4) of ENU points to the box's east, west, north and south face planes."""
-    # The box in its own frame: undo the clockwise rotation (a counter-clockwise turn by rotation_deg).
-    angle = math.radians(spec.rotation_deg)
-    x = points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle)
-    y = points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle)
+    x, y = box_frame_xy(spec, points).T
     return np.stack([x - spec.width_m / 2.0, -x - spec.width_m / 2.0,
                      y - spec.depth_m / 2.0, -y - spec.depth_m / 2.0], axis=1)
 
@@ -88,9 +85,8 @@ def _assign_faces(spec: BoxSpec, points: np.ndarray, min_extent: float = 0.1) ->
     to them alone would swing the roll about the face that is seen.
     """
     faces = np.argmin(np.abs(_box_planes(spec, points)), axis=1)
-    angle = math.radians(spec.rotation_deg)
-    along = np.where(faces < 2, points[:, 0] * math.sin(angle) + points[:, 1] * math.cos(angle),
-                     points[:, 0] * math.cos(angle) - points[:, 1] * math.sin(angle))
+    x, y = box_frame_xy(spec, points).T
+    along = np.where(faces < 2, y, x)
     for face in range(4):
         on_face = faces == face
         length = spec.depth_m if face < 2 else spec.width_m
