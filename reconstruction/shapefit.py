@@ -143,6 +143,16 @@ def _blocks(points: np.ndarray, count: int) -> np.ndarray:
     return np.searchsorted(edges[0], uv[:, 0]) * side + np.searchsorted(edges[1], uv[:, 1])
 
 
+MIN_FIT_POINTS = 20
+"""Fewer points on the seen design surface fit nothing: the GPS alignment stands (:func:`_no_fit`)."""
+
+
+def _no_fit(prior_scale_sigma: float, prior_tilt_sigma_deg: float, fits_yaw: bool) -> ShapeFit:
+    """No correction, and the GPS fit's own uncertainties: too few points lie on the design surface."""
+    return ShapeFit(correction=Similarity.identity(), scale_sigma=prior_scale_sigma,
+                    tilt_sigma_deg=prior_tilt_sigma_deg, residual_rms_m=0.0, inliers=0, fits_yaw=fits_yaw)
+
+
 def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: float, prior_tilt_sigma_deg: float,
                   prior_position_sigma_m: float = 1.0, max_points: int = 4000, bootstrap: int = 40,
                   seed: int = 0) -> ShapeFit:
@@ -162,17 +172,23 @@ def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: fl
                             max(prior_position_sigma_m, 1e-4)])
     start = np.zeros(6 if fits_yaw else 5)
     faces = _assign_faces(spec, points) if isinstance(spec, BoxSpec) else None
-    # Passes that re-select the inliers (4 robust sigmas) and tighten the noise level, from a loose 2 cm
-    # (FINDINGS.md: the GPS alignment leaves the points within a few centimetres of the design surface).
-    params, point_sigma = start, 0.02
-    keep = np.abs(_surface_distance(spec, points, faces)) < 4.0 * point_sigma
-    if faces is not None:
-        keep &= faces >= 0
+    seen = faces >= 0 if faces is not None else np.ones(len(points), dtype=bool)
+    if seen.sum() < MIN_FIT_POINTS:
+        return _no_fit(prior_scale_sigma, prior_tilt_sigma_deg, fits_yaw)
+    # Passes that re-select the inliers (4 robust sigmas) and tighten the noise level, from the GPS
+    # alignment's own spread, at least 2 cm (FINDINGS.md: a few centimetres off the design surface; a
+    # short or noisy flight leaves more, and a fixed cut would then keep no point at all).
+    start_distance = np.abs(_surface_distance(spec, points, faces))
+    params, point_sigma = start, max(0.02, 1.4826 * float(np.median(start_distance[seen])))
+    keep = seen & (start_distance < 4.0 * point_sigma)
     for _ in range(4):
         params = _solve(spec, points[keep], _subset(faces, keep), pivot, params, fits_yaw, prior_sigma, point_sigma)
         distance = _surface_distance(spec, _correction(params, pivot, fits_yaw).apply(points), faces)
         point_sigma = max(1.4826 * float(np.median(np.abs(distance[keep]))), 1e-5)
-        keep = (np.abs(distance) < 4.0 * point_sigma) & (faces >= 0 if faces is not None else True)
+        selected = seen & (np.abs(distance) < 4.0 * point_sigma)
+        if selected.sum() < MIN_FIT_POINTS:
+            break
+        keep = selected
     inlier_points, inlier_faces = points[keep], _subset(faces, keep)
     correction = _correction(params, pivot, fits_yaw)
     residual = _surface_distance(spec, correction.apply(inlier_points), inlier_faces)

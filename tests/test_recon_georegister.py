@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from flightplan.spec import BoxSpec, CylinderSpec
 from flightplan.structures import face_point
 from reconstruction.georegister import ControlPoint, GeoOptions, georegister
+from reconstruction.shapefit import fit_structure
 from reconstruction.similarity import Similarity, bootstrap_spread, ransac_similarity, rotation_angle_deg, umeyama
 
 TOWER = CylinderSpec(type="cylinder", base_radius_m=1.75, height_m=3.0)
@@ -173,3 +174,18 @@ def test_one_pier_face_keeps_the_gps_scale_and_says_it_is_not_metric():
     assert abs(scale) < 2.0 * result.scale_uncertainty and result.scale_uncertainty > 0.003
     assert not result.metric
     assert rotation < 0.3 and centre < 0.04
+
+
+def test_a_structure_fit_starts_from_a_loose_gps_alignment():
+    """Points 25 cm off the design surface (a short flight's GPS): the fit still finds the surface.
+
+    A fixed 8 cm cut at the start kept no point at all here, and the fit crashed on an empty set.
+    """
+    rng = np.random.default_rng(8)
+    _, points = tower_scene(rng)
+    fit = fit_structure(TOWER, points + np.array([0.25, -0.1, 0.0]), prior_scale_sigma=0.01, prior_tilt_sigma_deg=1.0)
+    assert fit.inliers > 0.9 * len(points)
+    assert np.allclose(fit.correction.apply(points + np.array([0.25, -0.1, 0.0])), points, atol=2e-3)
+    box = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=4.0)
+    none = fit_structure(box, rng.normal(0, 0.01, (10, 3)), prior_scale_sigma=0.01, prior_tilt_sigma_deg=1.0)
+    assert none.inliers == 0 and none.scale_sigma == 0.01  # no face seen: the GPS alignment stands
