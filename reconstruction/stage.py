@@ -179,6 +179,15 @@ def _model_stats(reconstruction: pycolmap.Reconstruction) -> tuple[np.ndarray, f
             float(reconstruction.compute_mean_track_length()))
 
 
+def _refined_apart(kept: pycolmap.Reconstruction, model: pycolmap.Reconstruction) -> int | None:
+    """The id of a camera both models hold with different intrinsics (mapping refined them apart), or None."""
+    for camera_id, camera in model.cameras.items():
+        if kept.exists_camera(camera_id) and not np.allclose(kept.cameras[camera_id].params, camera.params,
+                                                             rtol=1e-9, atol=1e-9):
+            return int(camera_id)
+    return None
+
+
 def _join_other_models(reconstruction: pycolmap.Reconstruction, others: list[pycolmap.Reconstruction],
                        positions: dict[str, np.ndarray], structure: Any, geo_options: GeoOptions,
                        min_images: int, log: Any) -> list[dict[str, Any]]:
@@ -192,6 +201,12 @@ def _join_other_models(reconstruction: pycolmap.Reconstruction, others: list[pyc
         report: dict[str, Any] = {"images": len(centres), "joined": False}
         if len(centres) < min_images or sum(name in positions for name in centres) < 3:
             report["reason"] = f"{len(centres)} images, {sum(n in positions for n in centres)} with positions"
+            reports.append(report)
+            continue
+        differing = _refined_apart(reconstruction, model)
+        if differing:
+            # Its images would take the kept model's intrinsics (the camera ids are the database's).
+            report["reason"] = f"camera {differing} was refined apart in the two models; not joined"
             reports.append(report)
             continue
         geo = georegister(centres, positions, _model_stats(model)[0], structure=structure, options=geo_options)

@@ -23,7 +23,7 @@ from flightplan.planner import make_plan
 from flightplan.sim.joint_masks import read_truth_cameras
 from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from reconstruction.stage import reconstruct
+from reconstruction.stage import _refined_apart, reconstruct
 from tests.contracts import assert_conforms
 
 SCENE = {
@@ -76,3 +76,16 @@ def test_the_cameras_of_both_faces_are_where_they_flew(pier):
         if name in found:
             axis = model.find_image_with_name(name).cam_from_world().rotation.matrix()[2]
             assert np.degrees(np.arccos(np.clip(axis @ pose.rotation[2], -1, 1))) < 1.0, name
+
+
+def test_a_model_whose_camera_was_refined_apart_is_not_joined():
+    """Both models share the database's camera id: its images would take the other model's focal length."""
+    kept = pycolmap.synthesize_dataset(pycolmap.SyntheticDatasetOptions(
+        num_rigs=1, num_cameras_per_rig=1, num_frames_per_rig=4, num_points3D=20))
+    other = pycolmap.Reconstruction(kept)
+    assert _refined_apart(kept, other) is None
+    camera = other.cameras[1]
+    params = np.array(camera.params)
+    params[0] *= 1.01  # the focal length, refined 1 % apart
+    camera.params = params
+    assert _refined_apart(kept, other) == 1
