@@ -437,8 +437,12 @@ def _num(decimals: int, unit: str = "") -> Callable[[Any], str]:
 
 
 def _text(value: Any) -> str:
+    """A stats value as one line: lists and mappings show their first 8 entries (a 96-image job's
+    per-image Otsu thresholds made a table cell taller than the page, and reportlab cannot split one)."""
     if isinstance(value, dict):
-        return ", ".join(f"{k} {_text(v)}" for k, v in value.items())
+        items = list(value.items())
+        shown = ", ".join(f"{k} {_text(v)}" for k, v in items[:8])
+        return shown + (f", {ELLIPSIS} ({len(items)} in all)" if len(items) > 8 else "")
     if isinstance(value, list):
         return f"{len(value)}" + (f": {', '.join(map(str, value[:8]))}{ELLIPSIS if len(value) > 8 else ''}"
                                   if value else "")

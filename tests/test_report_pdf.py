@@ -179,3 +179,12 @@ def test_report_runs_as_a_pipeline_stage(tmp_path, monkeypatch):
     assert manifest["stages"]["report"]["state"] == "done"
     assert sorted(manifest["stages"]["report"]["outputs"]) == sorted(
         f"report/{n}" for n in ("report.pdf", "model.glb", "cracks.csv", "cracks.geojson"))
+
+
+def test_a_long_stats_mapping_stays_one_short_line():
+    """A 96-image job's per-image Otsu thresholds once made a table cell taller than the page."""
+    from reports.pdf import _text
+
+    thresholds = {"grid": [0.5, 0.3], "otsu": {f"{k:04d}_1.jpg": [0.01, 0.02, 0.03] for k in range(96)}}
+    line = _text(thresholds)
+    assert len(line) < 400 and "(96 in all)" in line and line.startswith("grid 2: 0.5, 0.3")
