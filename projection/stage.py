@@ -70,6 +70,9 @@ class ProjectionOptions(BaseModel):
     edge_band_gsd: float = Field(30.0, ge=0)
     """On a box: cracks lying mostly this close to a vertical edge, along it, are the silhouette or the
     chamfer's shadow (projection.design); 0 turns the test off."""
+    edge_band_min_mm: float = Field(25.0, ge=0)
+    """... and at least this close, whatever the GSD: the Poisson mesh rounds an edge and runs on past it
+    by about 2 cm, and the silhouette lands there (the full-size pier's stubs: 14 and 19 mm off the edge)."""
     grazing_limit_deg: float = Field(55.0, gt=0, le=90)
     """Hits more oblique than this are not used to place a crack: across the view the surface is
     resolved cos(angle) as finely (0.57 at 55 degrees). A pier's corner columns see the far face at
@@ -172,7 +175,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
                           options.min_branch_mm / 1e3, options.gap_gsd * gsd_m)
     # Joints assembled from short pieces only show as a line after the merge: test again.
     lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
-    edges = [m for m in merged if along_box_edge(structure, m.main, options.edge_band_gsd * gsd_m)]
+    band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
+    edges = [m for m in merged if along_box_edge(structure, m.main, band_m)]
     rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
     kept = [m for m in merged if _length_mm(m) >= options.min_length_mm and id(m) not in rejected]
     timings["merge"] = time.perf_counter() - merge_begin
