@@ -51,8 +51,11 @@ class ProjectionOptions(BaseModel):
     link_gsd: float = Field(6.0, gt=0)
     """Pieces and skeleton nodes this close belong to one crack (more than the duplicate tolerance, so
     what an image adds beyond an earlier image's points joins them)."""
-    gap_gsd: float = Field(30.0, ge=0)
-    """Pieces whose ends face each other across a gap this short are one crack broken by the segmentation."""
+    gap_gsd: float = Field(40.0, ge=0)
+    """Pieces whose ends face each other across a gap this short are one crack broken by the segmentation.
+    A crack crossing a joint is cut over the joint's band: 37 mm (39 GSD) for the wide-crack scene's W3
+    across the 6 mm joint, counted twice at 30. At 40 that scene has no duplicate (length error 1.85 ->
+    0.75 %) and the half-size pier 3 instead of 5; the demo is unchanged."""
     spacing_gsd: float = Field(1.5, gt=0)
     """Grid on which the merged crack points are thinned before the skeleton graph."""
     min_branch_mm: float = Field(20.0, ge=0)
