@@ -67,6 +67,16 @@ def box_frame_xy(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
     return rotate_clockwise(np.asarray(points, dtype=float)[..., :2], -spec.rotation_deg)
 
 
+def box_face_index(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
+    """(...,) index in ``FACES`` of the face a surface point lies on: the larger of |x| and |y| in the box's
+    frame relative to its half-sizes."""
+    xy = box_frame_xy(spec, points)
+    x, y = xy[..., 0], xy[..., 1]
+    on_x = np.abs(x) / spec.width_m > np.abs(y) / spec.depth_m
+    return np.where(on_x, np.where(x > 0, FACES.index("east"), FACES.index("west")),
+                    np.where(y > 0, FACES.index("north"), FACES.index("south")))
+
+
 def face_width_m(spec: BoxSpec, face: str) -> float:
     """Horizontal extent of a face: north/south span ``width_m``, east/west span ``depth_m``."""
     return spec.width_m if face in ("north", "south") else spec.depth_m

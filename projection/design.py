@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import box_frame_xy, cone_half_angle, rotate_clockwise
+from flightplan.structures import FACES, box_face_index, box_frame_xy, cone_half_angle, face_normal
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 
@@ -30,12 +30,9 @@ def design_normals(structure: StructureSpec, points: np.ndarray) -> np.ndarray:
     """(n, 3) outward unit normals of the design surface at (or nearest to) ENU ``points`` (n, 3)."""
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     if isinstance(structure, BoxSpec):
-        x, y = box_frame_xy(structure, points).T
-        # The face whose plane is nearest, as projection.measure assigns faces (relative to the half-sizes).
-        on_x = np.abs(x) / structure.width_m > np.abs(y) / structure.depth_m
-        local = np.where(on_x[:, None], np.stack([np.sign(x), np.zeros_like(x)], axis=1),
-                         np.stack([np.zeros_like(y), np.sign(y)], axis=1))
-        return np.concatenate([rotate_clockwise(local, structure.rotation_deg), np.zeros((len(points), 1))], axis=1)
+        # Each point's face as the crack locations assign it; that face's normal.
+        normals = np.array([face_normal(structure, face) for face in FACES])
+        return normals[box_face_index(structure, points)]
     radial = points[:, :2] / np.maximum(np.linalg.norm(points[:, :2], axis=1, keepdims=True), 1e-12)
     # A frustum's wall leans in by its half-angle: the normal tilts up by the same angle.
     half_angle = cone_half_angle(structure)

@@ -14,7 +14,7 @@ import numpy as np
 
 from flightplan.sim.chart import chart_for
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import FACES, box_frame_xy
+from flightplan.structures import box_face_index
 from projection.merge import MergedCrack
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
@@ -40,21 +40,13 @@ def orientation(main: np.ndarray, branched: bool) -> str:
     return "horizontal" if from_vertical >= 90.0 - ORIENTATION_TOLERANCE_DEG else "diagonal"
 
 
-def _box_face(spec: BoxSpec, point: np.ndarray) -> int:
-    """Index in ``FACES`` of the box face a surface point lies on (the pier's frame, rotation undone)."""
-    x, y = box_frame_xy(spec, point)
-    if abs(x) / spec.width_m > abs(y) / spec.depth_m:
-        return FACES.index("east" if x > 0 else "west")
-    return FACES.index("north" if y > 0 else "south")
-
-
 def location(structure: StructureSpec | None, point: np.ndarray) -> dict[str, float | str]:
     """Where a crack is: azimuth and height (round or unknown structure) or face, u and height (box)."""
     if not isinstance(structure, BoxSpec):
         return {"azimuth_deg": round(math.degrees(math.atan2(point[0], point[1])) % 360.0, 4),
                 "height_m": round(float(point[2]), 5)}
     chart = chart_for(structure)
-    face = _box_face(structure, point)
+    face = int(box_face_index(structure, point))
     hits = chart.locate(point.reshape(3, 1), np.array([face]))
     return chart.location(face, float(hits.c1[0]), float(hits.c2[0]))
 
