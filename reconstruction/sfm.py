@@ -99,14 +99,17 @@ class SfmResult:
     reconstruction: pycolmap.Reconstruction | None
     registered: list[str]
     unregistered: list[str]
-    other_models: list[int]
-    """Registered-image counts of the models that were not kept."""
+    others: list[pycolmap.Reconstruction]
+    """The models that were not kept, largest first (the sfm stage joins those it can georegister)."""
     matching: str
     mapper: str
     timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-    others: list[pycolmap.Reconstruction] = field(default_factory=list)
-    """The models that were not kept, largest first (the sfm stage joins those it can georegister)."""
+
+    @property
+    def other_models(self) -> list[int]:
+        """Registered-image counts of the models that were not kept."""
+        return [model.num_reg_images() for model in self.others]
 
 
 def choose_matching(options: SfmOptions, count: int, have_positions: bool, ordered: bool) -> str:
@@ -326,5 +329,4 @@ def run_sfm(image_dir: Path, names: list[str], cameras: dict[str, CameraPrior], 
     kept = ordered[0] if ordered else None
     registered = sorted(img.name for img in kept.images.values() if img.has_pose) if kept else []
     unregistered = sorted(set(names) - set(registered))
-    return SfmResult(kept, registered, unregistered, [r.num_reg_images() for r in ordered[1:]], matching, mapper,
-                     timings, notes, others=ordered[1:])
+    return SfmResult(kept, registered, unregistered, ordered[1:], matching, mapper, timings, notes)

@@ -51,6 +51,11 @@ class ShapeFit:
     """True for a box: its faces fix the turn about the vertical axis; a round surface does not."""
 
 
+MIN_FIT_POINTS = 20
+"""Fewer points on the seen design surface fit nothing (a face with fewer is not seen; with fewer in
+all the GPS alignment stands, :func:`_no_fit`)."""
+
+
 def _box_planes(spec: BoxSpec, points: np.ndarray) -> np.ndarray:
     """Signed distances (n, 4) of ENU points to the box's east, west, north and south face planes."""
     x, y = box_frame_xy(spec, points).T
@@ -90,7 +95,7 @@ def _assign_faces(spec: BoxSpec, points: np.ndarray, min_extent: float = 0.1) ->
     for face in range(4):
         on_face = faces == face
         length = spec.depth_m if face < 2 else spec.width_m
-        if on_face.sum() < 20 or np.ptp(np.quantile(along[on_face], [0.05, 0.95])) < min_extent * length:
+        if on_face.sum() < MIN_FIT_POINTS or np.ptp(np.quantile(along[on_face], [0.05, 0.95])) < min_extent * length:
             faces[on_face] = -1
     return faces
 
@@ -141,10 +146,6 @@ def _blocks(points: np.ndarray, count: int) -> np.ndarray:
     side = max(1, round(math.sqrt(count)))
     edges = [np.quantile(uv[:, k], np.linspace(0, 1, side + 1)[1:-1]) for k in range(2)]
     return np.searchsorted(edges[0], uv[:, 0]) * side + np.searchsorted(edges[1], uv[:, 1])
-
-
-MIN_FIT_POINTS = 20
-"""Fewer points on the seen design surface fit nothing: the GPS alignment stands (:func:`_no_fit`)."""
 
 
 def _no_fit(prior_scale_sigma: float, prior_tilt_sigma_deg: float, fits_yaw: bool) -> ShapeFit:

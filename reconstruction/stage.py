@@ -179,6 +179,11 @@ def _model_stats(reconstruction: pycolmap.Reconstruction) -> tuple[np.ndarray, f
             float(reconstruction.compute_mean_track_length()))
 
 
+def _centres(model: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
+    """Image name -> camera centre of the registered images of a model."""
+    return {img.name: img.projection_center() for img in model.images.values() if img.has_pose}
+
+
 def _refined_apart(kept: pycolmap.Reconstruction, model: pycolmap.Reconstruction) -> int | None:
     """The id of a camera both models hold with different intrinsics (mapping refined them apart), or None."""
     for camera_id, camera in model.cameras.items():
@@ -197,14 +202,15 @@ def _join_other_models(reconstruction: pycolmap.Reconstruction, others: list[pyc
     """
     reports = []
     for model in others:
-        centres = {img.name: img.projection_center() for img in model.images.values() if img.has_pose}
+        centres = _centres(model)
+        located = sum(name in positions for name in centres)
         report: dict[str, Any] = {"images": len(centres), "joined": False}
-        if len(centres) < min_images or sum(name in positions for name in centres) < 3:
-            report["reason"] = f"{len(centres)} images, {sum(n in positions for n in centres)} with positions"
+        if len(centres) < min_images or located < 3:
+            report["reason"] = f"{len(centres)} images, {located} with positions"
             reports.append(report)
             continue
         differing = _refined_apart(reconstruction, model)
-        if differing:
+        if differing is not None:
             # Its images would take the kept model's intrinsics (the camera ids are the database's).
             report["reason"] = f"camera {differing} was refined apart in the two models; not joined"
             reports.append(report)
@@ -254,7 +260,7 @@ def sfm_stage(ctx: StageContext) -> list[Path]:
     points, _, _ = _model_stats(reconstruction)
     reference = frames_stats.get("reference")
     control = _control_points(ctx.job.inputs.gcp, reconstruction, reference) if ctx.job.inputs.gcp else []
-    centres = {img.name: img.projection_center() for img in reconstruction.images.values() if img.has_pose}
+    centres = _centres(reconstruction)
     structure = ctx.job.structure if options.use_structure else None
     geo_options = GeoOptions(gps_sigma_m=options.gps_sigma_m, gcp_sigma_m=options.gcp_sigma_m,
                              max_scale_uncertainty=options.max_scale_uncertainty,
