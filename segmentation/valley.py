@@ -53,9 +53,13 @@ def valley_symmetry(gray: np.ndarray, mask: np.ndarray, margin_px: float = 3.0) 
     with no skeleton pixel whose two sides both lie inside the image gets no entry.
     """
     mask = mask.astype(bool)
-    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    return _symmetry(gray, mask, cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[1], margin_px)
+
+
+def _symmetry(gray: np.ndarray, mask: np.ndarray, labels: np.ndarray, margin_px: float) -> dict[int, float]:
+    """:func:`valley_symmetry` of the components ``labels`` numbers (the caller's labelling of ``mask``)."""
     rows, cols = np.nonzero(thin(mask))
-    if count <= 1 or len(rows) == 0:
+    if len(rows) == 0:
         return {}
     normals = _across_normals(mask, rows, cols)
     offset = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)[rows, cols] + margin_px
@@ -82,9 +86,9 @@ def valley_symmetry(gray: np.ndarray, mask: np.ndarray, margin_px: float = 3.0) 
 def drop_steps(gray: np.ndarray, mask: np.ndarray, min_symmetry: float,
                margin_px: float = 3.0) -> tuple[np.ndarray, int]:
     """``mask`` less its components that are steps (median symmetry below ``min_symmetry``); and how many."""
-    symmetry = valley_symmetry(gray, mask, margin_px)
-    steps = [label for label, value in symmetry.items() if value < min_symmetry]
+    mask = mask.astype(bool)
+    labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[1]
+    steps = [label for label, value in _symmetry(gray, mask, labels, margin_px).items() if value < min_symmetry]
     if not steps:
         return mask, 0
-    _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     return mask & ~np.isin(labels, steps), len(steps)
