@@ -56,11 +56,19 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     """One entry of ``cracks.json``."""
     paths = [(crack.main, crack.main_widths_mm), *crack.branches]
     lengths, areas, sampled = [], [], []
-    for points, widths in paths:
+    bridged_mm = 0.0
+    for number, (points, widths) in enumerate(paths):
         s = _arc_mm(points)
+        # A bridge (merge.join_collinear) counts in the length; no image measured a width on it.
+        seen = np.ones(max(len(points) - 1, 0), dtype=bool)
+        if number == 0:
+            seen[crack.bridges] = False
+            bridged_mm += float(np.diff(s)[~seen].sum())
         lengths.append(s[-1])
-        areas.append(float(np.sum(np.diff(s) * (widths[1:] + widths[:-1]) / 2.0)))
-        sampled.append(np.interp(np.arange(0.05, s[-1], 0.1), s, widths) if s[-1] > 0.1 else widths)
+        areas.append(float(np.sum((np.diff(s) * (widths[1:] + widths[:-1]) / 2.0)[seen])))
+        at = np.arange(0.05, s[-1], 0.1)
+        on_seen = seen[np.clip(np.searchsorted(s, at) - 1, 0, max(len(seen) - 1, 0))] if len(seen) else at > 0
+        sampled.append(np.interp(at[on_seen], s, widths) if s[-1] > 0.1 else widths)
     length, area = float(sum(lengths)), float(sum(areas))
     samples = np.concatenate(sampled)
     max_width = float(max(w.max() for _, w in paths))
@@ -74,10 +82,11 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
         "id": crack_id,
         "length_mm": round(length, 3),
         "max_width_mm": round(max_width, 4),
-        "mean_width_mm": round(area / length, 4) if length > 0 else round(max_width, 4),
+        "mean_width_mm": round(area / (length - bridged_mm), 4) if length > bridged_mm else round(max_width, 4),
         "median_width_mm": round(float(np.median(samples)), 4),
         "p95_width_mm": round(float(np.percentile(samples, 95)), 4),
         "area_mm2": round(area, 3),
+        "bridged_mm": round(bridged_mm, 3),
         "polyline_m": np.round(crack.main, 6).tolist(),
         "widths_mm": np.round(crack.main_widths_mm, 4).tolist(),
         "branches": [{"polyline_m": np.round(p, 6).tolist(), "widths_mm": np.round(w, 4).tolist()}

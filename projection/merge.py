@@ -11,6 +11,13 @@ crack's main polyline and the longest paths hanging off it are its branches (spu
 shorter than ``min_branch_m`` are dropped, as seed 000 prunes skeleton spurs). The
 polylines are smoothed with a short moving average, since the tree zig-zags between
 points placed by different images a fraction of a millimetre apart.
+
+Last, cracks whose polylines run on into each other across a longer gap are one crack
+(``join_collinear``): a crack that thins below resolution over a stretch, or that the
+segmentation lost there, leaves two long pieces in line. The gap may be as long as a
+fraction of the shorter piece, because a long piece's direction is known well; the bridge
+is part of the crack's polyline (``MergedCrack.bridges``) and counts in its length, not in
+its widths or area.
 """
 
 from __future__ import annotations
@@ -36,6 +43,8 @@ class MergedCrack:
     pieces: list[tuple[str, int]] = field(default_factory=list)
     width_spread_mm: float = 0.0
     """Robust spread (1.4826 MAD) of the point widths about the polyline's widths."""
+    bridges: list[int] = field(default_factory=list)
+    """Segments ``(k, k + 1)`` of ``main`` that bridge a gap no image saw a crack in."""
 
 
 def _groups(links: np.ndarray, count: int) -> list[list[int]]:
@@ -222,8 +231,88 @@ def _polyline(path: list[int], nodes: np.ndarray, node_widths: np.ndarray, near:
     return line, np.array([np.median(widths[ix]) if ix else node_widths[path[k]] for k, ix in enumerate(around)])
 
 
+@dataclass(frozen=True)
+class CollinearRule:
+    """When two merged cracks in line are one crack across a gap (``join_collinear``)."""
+
+    gap_ratio: float
+    """The gap is at most this fraction of the shorter crack's length ..."""
+    max_gap_m: float
+    """... and at most this long."""
+    max_angle_deg: float
+    """Each end lies in the other's forward cone of this half-angle (blunted by ``link_m``)."""
+    link_m: float
+
+
+def _arc(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def _line_ends(main: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(end point, outward unit direction) at the start and the end of a polyline.
+
+    The direction is the chord to the end from a third of the way along, so that a meander
+    near the end does not turn it: only a long crack's ends take part in a long bridge.
+    """
+    arc = _arc(main)
+    if len(main) < 2 or arc[-1] <= 0:
+        return []
+    third = arc[-1] / 3.0
+    start_back = main[int(np.searchsorted(arc, third))]
+    end_back = main[int(np.searchsorted(arc, arc[-1] - third))]
+    return [(main[0], (main[0] - start_back) / max(np.linalg.norm(main[0] - start_back), 1e-12)),
+            (main[-1], (main[-1] - end_back) / max(np.linalg.norm(main[-1] - end_back), 1e-12))]
+
+
+def _best_bridge(cracks: list[MergedCrack], rule: CollinearRule) -> tuple[int, int, int, int] | None:
+    """(crack a, its end 0/1, crack b, its end 0/1) of the shortest admissible bridge, or None."""
+    lengths = [_arc(c.main)[-1] for c in cracks]
+    ends = [(i, e, point, out) for i, c in enumerate(cracks) for e, (point, out) in enumerate(_line_ends(c.main))]
+    best, best_gap = None, np.inf
+    for k, (a, end_a, point_a, out_a) in enumerate(ends):
+        for b, end_b, point_b, out_b in ends[k + 1:]:
+            gap = point_b - point_a
+            length = float(np.linalg.norm(gap))
+            if (a == b or length >= best_gap or length > rule.max_gap_m
+                    or length > rule.gap_ratio * min(lengths[a], lengths[b])):
+                continue
+            if (cone_distance(gap, out_a, rule.max_angle_deg) <= rule.link_m
+                    and cone_distance(-gap, out_b, rule.max_angle_deg) <= rule.link_m):
+                best, best_gap = (a, end_a, b, end_b), length
+    return best
+
+
+def _bridged(first: MergedCrack, first_end: int, second: MergedCrack, second_end: int) -> MergedCrack:
+    """One crack: ``first`` running into ``second`` across the bridge between the named ends."""
+    def oriented(crack: MergedCrack, reverse: bool) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        if not reverse:
+            return crack.main, crack.main_widths_mm, crack.bridges
+        return crack.main[::-1], crack.main_widths_mm[::-1], [len(crack.main) - 2 - k for k in crack.bridges]
+    main_a, widths_a, bridges_a = oriented(first, first_end == 0)      # ends at the bridge
+    main_b, widths_b, bridges_b = oriented(second, second_end == 1)    # starts at it
+    count_a, count_b = len(first.pieces), len(second.pieces)
+    return MergedCrack(main=np.concatenate([main_a, main_b]),
+                       main_widths_mm=np.concatenate([widths_a, widths_b]),
+                       branches=first.branches + second.branches,
+                       images=sorted({*first.images, *second.images}),
+                       pieces=first.pieces + second.pieces,
+                       width_spread_mm=(first.width_spread_mm * count_a + second.width_spread_mm * count_b)
+                       / max(count_a + count_b, 1),
+                       bridges=[*bridges_a, len(main_a) - 1, *(len(main_a) + k for k in bridges_b)])
+
+
+def join_collinear(cracks: list[MergedCrack], rule: CollinearRule) -> list[MergedCrack]:
+    """Join cracks in line across gaps (module docstring), shortest bridge first, until none is left."""
+    cracks = list(cracks)
+    while (bridge := _best_bridge(cracks, rule)) is not None:
+        a, end_a, b, end_b = bridge
+        joined = _bridged(cracks[a], end_a, cracks[b], end_b)
+        cracks = [c for k, c in enumerate(cracks) if k not in (a, b)] + [joined]
+    return cracks
+
+
 def merge_pieces(pieces: list[Piece], spacing_m: float, link_m: float, min_branch_m: float,
-                 gap_m: float = 0.0) -> list[MergedCrack]:
+                 gap_m: float = 0.0, collinear: CollinearRule | None = None) -> list[MergedCrack]:
     """Merge pieces into cracks (see the module docstring); widths are medians near each polyline node."""
     cracks = []
     for group in cluster_pieces(pieces, link_m, gap_m):
@@ -241,4 +330,4 @@ def merge_pieces(pieces: list[Piece], spacing_m: float, link_m: float, min_branc
                                             for b in branches],
                                   images=sorted({p.image for p in members}),
                                   pieces=[(p.image, p.segment) for p in members], width_spread_mm=spread))
-    return cracks
+    return join_collinear(cracks, collinear) if collinear is not None else cracks

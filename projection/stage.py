@@ -29,7 +29,7 @@ from pipeline.workspace import Workspace
 from projection.design import along_box_edge, oblique
 from projection.joints import JointFilter, is_joint
 from projection.measure import crack_record
-from projection.merge import merge_pieces
+from projection.merge import CollinearRule, merge_pieces
 from projection.pieces import project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
 
@@ -56,6 +56,14 @@ class ProjectionOptions(BaseModel):
     A crack crossing a joint is cut over the joint's band: 37 mm (39 GSD) for the wide-crack scene's W3
     across the 6 mm joint, counted twice at 30. At 40 that scene has no duplicate (length error 1.85 ->
     0.75 %) and the half-size pier 3 instead of 5; the demo is unchanged."""
+    collinear_gap_ratio: float = Field(0.5, ge=0)
+    """Cracks in line are one crack across a gap up to this fraction of the shorter one's length
+    (merge.join_collinear; 0 turns it off): a crack that thins below resolution over a stretch. The
+    full-size pier's P1 came in three pieces 660, 707 and 112 mm long, 133 and 45 mm apart."""
+    collinear_max_gap_gsd: float = Field(300.0, ge=0)
+    """... and up to this long."""
+    collinear_angle_deg: float = Field(15.0, gt=0, lt=90)
+    """... with each end in the other's forward cone of this half-angle."""
     spacing_gsd: float = Field(1.5, gt=0)
     """Grid on which the merged crack points are thinned before the skeleton graph."""
     min_branch_mm: float = Field(20.0, ge=0)
@@ -174,8 +182,11 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
+    collinear = CollinearRule(options.collinear_gap_ratio, options.collinear_max_gap_gsd * gsd_m,
+                              options.collinear_angle_deg, options.link_gsd * gsd_m)
     merged = merge_pieces(cracks_only, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
-                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m)
+                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m,
+                          collinear if options.collinear_gap_ratio > 0 else None)
     # Joints assembled from short pieces only show as a line after the merge: test again.
     lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
     band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
@@ -198,6 +209,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
              "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(lines),
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
+             "collinear_bridges": sum(len(m.bridges) for m in merged),
              "edge_lines_rejected": len(edges),
              "dropped_short": len([m for m in merged if _length_mm(m) < options.min_length_mm]),
              "dropped_stubby": len(measured) - len(records),

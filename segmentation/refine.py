@@ -11,9 +11,11 @@ Each step is a function of its own:
    component, where the histogram is bimodal (dark crack vs. surface);
 5. :func:`pixel_filter` — pixel components: drop small ones, then keep only elongated
    ones by PCA of their pixel coordinates (Wang and Hu 2017, as seed 002 cites);
-6. :func:`joint_lines` and :func:`drop_on_lines` — the whole image's long horizontal and
-   vertical dark bands (joints between segments, formwork lines); a crack component lying
-   mostly on one is such a line, found by the CNN over a stretch too short for step 3;
+6. :func:`joint_lines` and :func:`cut_lines` — the whole image's long horizontal and
+   vertical dark bands (joints between segments, formwork lines) are cut out of the mask,
+   and what lies mostly along one is its edge, found by the CNN over a stretch too short
+   for step 3; a crack crossing a joint keeps its two sides (the bands are also left out
+   of step 4's histograms, where a joint's dark pixels would set the threshold);
 7. :func:`segmentation.valley.drop_steps` — a component darker than the surface on one
    side only is a step (a silhouette edge against the background), not a crack.
 The seed's equations did not survive extraction; the criteria are re-derived here and
@@ -72,7 +74,7 @@ class RefineConfig:
     joint_band_px: int = 41
     """Joint lines: black-hat kernel (px at up to 1500 px of image width), wider than a joint."""
     joint_max_share: float = 0.5
-    """Joint lines: a crack component with more of its pixels than this on a joint line is the line."""
+    """Joint lines: a component with more of its pixels than this along a joint line's edge is the line's."""
     min_valley_symmetry: float | None = 0.5
     """Valley test (:mod:`segmentation.valley`): a component whose two sides rise from it less evenly
     than this (median min/max of the two rises) is a step, e.g. a pier's silhouette against the ground,
@@ -165,14 +167,36 @@ def darkness(gray: np.ndarray, background_px: int, smoothing_px: float = 0.0) ->
     return cv2.morphologyEx(gray.astype(np.float32), cv2.MORPH_BLACKHAT, kernel)
 
 
-def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, list[float]]:
+LINE_EDGE_PX = 3
+"""A joint band's blurred edges: never crack pixels, like the band (:func:`otsu_in_aoi`)."""
+LINE_HALO_PX = 10
+"""What lies mostly within this of a joint band runs along it (:func:`cut_lines`): on the simulated
+towers, Otsu's crumbs of a joint's halo reach 5-10 px from the band at 1000 px image width."""
+
+
+def line_edges(lines: np.ndarray, reach_px: int = LINE_EDGE_PX) -> np.ndarray:
+    """``lines`` and the pixels within ``reach_px`` of them."""
+    size = 2 * reach_px + 1
+    return cv2.dilate(lines.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))).astype(bool)
+
+
+def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
+                lines: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
     """Crack pixels: per AOI component, Otsu on the darkness values inside it (seed 002, "Adaptive threshold").
 
-    Returns (mask, thresholds). A component whose values are all equal has no crack.
+    Returns (mask, thresholds). A component whose values are all equal has no crack. The
+    bands of ``lines`` (joints) and their edges are never crack pixels. Within
+    ``joint_band_px`` of a band, a component that holds one gets a hysteresis: a pixel above
+    Otsu without the band's pixels (the joint's far darker pixels set the threshold above a
+    faint crack beside it) is kept when connected to one above Otsu with them (on its own the
+    lower threshold picks the grain of the surface beside the joint).
     """
     dark = darkness(gray, config.background_px, config.smoothing_px)
     n, labels = cv2.connectedComponents(aoi_px.astype(np.uint8), connectivity=8)
     mask = np.zeros(gray.shape, bool)
+    band = near = None
+    if lines is not None and lines.any():
+        band, near = line_edges(lines, LINE_EDGE_PX), line_edges(lines, config.joint_band_px)
     thresholds = []
     for k in range(1, n):
         inside = labels == k
@@ -181,7 +205,20 @@ def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig) -> t
             continue
         t = float(threshold_otsu(values))
         thresholds.append(t)
-        mask |= inside & (dark > t)
+        if band is None or not band[inside].any():
+            mask |= inside & (dark > t)
+            continue
+        off_band = inside & ~band
+        rest = dark[off_band]
+        if len(rest) == 0 or rest.max() <= rest.min():
+            continue
+        strong = off_band & (dark > t)
+        candidates = strong | (off_band & near & (dark > float(threshold_otsu(rest))))
+        parts, part_labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
+        seeded = np.zeros(parts, bool)
+        seeded[part_labels[strong]] = True
+        seeded[0] = False
+        mask |= seeded[part_labels]
     return mask, thresholds
 
 
@@ -295,24 +332,51 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
     path = np.array([centre[int(c)] for c in columns])
     # A joint crosses the frame on a smooth curve (a conic: a cubic fits it to a pixel); a crack the
     # tracker followed ends inside the frame or meanders off any smooth curve.
-    residual = path - np.polynomial.Polynomial.fit(columns, path, 3)(columns) if len(columns) > 4 else path * 0
+    if len(columns) <= 4:
+        return band
+    curve = np.polynomial.Polynomial.fit(columns, path, 3)
+    residual = path - curve(columns)
     if np.ptp(columns) < SPAN_FRACTION * (width - 1) or float(np.sqrt(np.mean(residual**2))) > max(1.5, half):
         return band
+    # The band runs on where the tracker lost it for a few columns (a crack crossing, a light patch)
+    # and on to the frame's edges: left there, the joint's stretches were taken for cracks. Between
+    # tracked columns it follows the cubic; past the ends, the cubic's end tangents.
+    slope = curve.deriv()
+    every = np.arange(width)
+    first, last = int(columns[0]), int(columns[-1])
+    rows = np.where(every < first, curve(first) + slope(first) * (every - first),
+                    np.where(every > last, curve(last) + slope(last) * (every - last), curve(every)))
     for column, row in centre.items():
+        rows[column] = row
+    for column, row in enumerate(rows):
         band[max(int(row - half), 0):max(int(np.ceil(row + half)) + 1, 0), column] = 1
     return band
 
 
-def drop_on_lines(mask: np.ndarray, lines: np.ndarray, max_share: float) -> tuple[np.ndarray, int]:
-    """``mask`` less its components with more than ``max_share`` of their pixels on ``lines``; and how many."""
-    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    if n <= 1 or not lines.any():
+def cut_lines(mask: np.ndarray, lines: np.ndarray, max_share: float) -> tuple[np.ndarray, int]:
+    """``mask`` less the ``lines`` pixels and less the components then left with more than ``max_share``
+    of their pixels within ``LINE_HALO_PX`` of a line; and how many components went (wholly on a
+    line, or along one).
+
+    Cutting, not dropping what touches a line: a crack crossing a joint is one component with the
+    joint's pixels, most of them on the joint, and it was lost with them (on an unseen tower three
+    cracks crossing or following a joint lost 0.4 m each). What is left beside a band is the band's
+    edge unless most of it lies away from the band.
+    """
+    if not lines.any():
         return mask, 0
+    cut = mask & ~lines
+    before, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    vanished = before - len(np.unique(labels[cut])) - 1  # components all on a line
+    n, labels = cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return cut, vanished
+    near = line_edges(lines, LINE_HALO_PX)
     total = np.bincount(labels.ravel(), minlength=n)
-    on_line = np.bincount(labels[lines], minlength=n)
-    drop = on_line > max_share * np.maximum(total, 1)
+    along = np.bincount(labels[near], minlength=n)
+    drop = along > max_share * np.maximum(total, 1)
     drop[0] = False
-    return mask & ~drop[labels], int(drop.sum())
+    return cut & ~drop[labels], vanished + int(drop.sum())
 
 
 def refine(
@@ -320,12 +384,14 @@ def refine(
 ) -> tuple[np.ndarray, dict]:
     """The whole chain: grid probabilities → pixel crack mask. Returns (mask, stats for ``stats.json``)."""
     aoi_cells = filter_grid(probs, config)
+    lines = joint_lines(gray, config) if config.joint_run_fraction and aoi_cells.any() else None
     aoi_px = geometry.to_pixels(aoi_cells, *gray.shape)
-    raw, thresholds = otsu_in_aoi(gray, aoi_px, config)
+    raw, thresholds = otsu_in_aoi(gray, aoi_px, config, lines)
     mask = pixel_filter(raw, config)
     on_joints = 0
-    if config.joint_run_fraction and mask.any():
-        mask, on_joints = drop_on_lines(mask, joint_lines(gray, config), config.joint_max_share)
+    if lines is not None and mask.any():
+        mask, on_joints = cut_lines(mask, lines, config.joint_max_share)
+        mask = pixel_filter(mask, config)  # what the cut left of a joint's halo: crumbs
     steps = 0
     if config.min_valley_symmetry is not None and mask.any():
         mask, steps = drop_steps(gray, mask, config.min_valley_symmetry, config.valley_margin_px)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from projection.merge import cluster_pieces, cone_distance, merge_pieces
+from projection.measure import crack_record
+from projection.merge import CollinearRule, cluster_pieces, cone_distance, merge_pieces
 from projection.pieces import Piece, PlacedPoints
 
 GSD = 1e-3
@@ -78,6 +79,53 @@ def test_merged_crack_runs_across_the_bridged_gap():
     main = cracks[0].main
     assert sorted([main[0][2], main[-1][2]]) == pytest.approx([0.0, 0.2], abs=1.5e-3)
     assert sorted(cracks[0].pieces) == [("img.jpg", 0), ("img.jpg", 1)]
+
+
+COLLINEAR = CollinearRule(gap_ratio=0.5, max_gap_m=300 * GSD, max_angle_deg=15.0, link_m=LINK)
+
+
+def merged(pieces: list[Piece]):
+    return merge_pieces(pieces, spacing_m=1.5 * GSD, link_m=LINK, min_branch_m=0.02, gap_m=GAP, collinear=COLLINEAR)
+
+
+def test_long_cracks_in_line_join_across_a_long_gap_which_counts_in_length_not_width():
+    # Two 200 mm pieces of one slightly slanted crack, 80 mm apart (well past the 30 GSD gap
+    # rule) and 6 mm sideways across it: one crack; the bridge is 80 mm of its length.
+    lower, upper = piece((0, 0), (0.02, 0.2)), piece((0.034, 0.28), (0.054, 0.48), segment=1)
+    upper.widths_mm[:] = 1.6
+    cracks = merged([upper, lower])
+    assert len(cracks) == 1 and len(cracks[0].bridges) == 1
+    main = cracks[0].main
+    assert sorted([main[0][2], main[-1][2]]) == pytest.approx([0.0, 0.48], abs=1.5e-3)
+    record = crack_record("C001", cracks[0], None, 1.0, [])
+    gap_mm = 1000 * np.hypot(0.014, 0.08)
+    assert record["bridged_mm"] == pytest.approx(gap_mm, rel=0.02)
+    assert record["length_mm"] == pytest.approx(2 * 1000 * np.hypot(0.02, 0.2) + gap_mm, rel=0.02)
+    # Widths and area come from the two pieces only: half the seen length at 0.8 mm, half at 1.6.
+    seen_mm = record["length_mm"] - record["bridged_mm"]
+    assert record["area_mm2"] == pytest.approx(seen_mm * 1.2, rel=0.03)
+    assert record["mean_width_mm"] == pytest.approx(1.2, rel=0.03)
+    assert record["median_width_mm"] in (pytest.approx(0.8, abs=1e-3), pytest.approx(1.6, abs=1e-3))
+
+
+@pytest.mark.parametrize(("second", "why"), [
+    (((0.03, 0.28), (0.03, 0.48)), "side by side: 30 mm across the first crack's line"),
+    (((0.0, 0.28), (0.0, 0.32)), "the shorter is 40 mm long: an 80 mm gap is more than half of it"),
+    (((0.0, 0.55), (0.0, 0.95)), "350 GSD apart: longer than any bridge"),
+    (((0.0, 0.28), (0.2, 0.3)), "in line with the first, but running across it"),
+])
+def test_cracks_not_in_line_or_too_far_stay_apart(second, why):
+    cracks = merged([piece((0, 0), (0, 0.2)), piece(*second, segment=1)])
+    assert len(cracks) == 2, why
+    assert all(not c.bridges for c in cracks)
+
+
+def test_a_chain_of_three_joins_end_to_end():
+    parts = [piece((0, 0), (0, 0.2)), piece((0, 0.28), (0, 0.48), segment=1), piece((0, 0.56), (0, 0.76), segment=2)]
+    cracks = merged(parts[::-1])
+    assert len(cracks) == 1 and len(cracks[0].bridges) == 2
+    heights = cracks[0].main[:, 2]
+    assert np.all(np.diff(heights) > 0) or np.all(np.diff(heights) < 0)   # one ordered polyline
 
 
 @pytest.mark.parametrize(("offset", "expected"), [

@@ -7,7 +7,7 @@ import numpy as np
 
 from segmentation.refine import (
     RefineConfig,
-    drop_on_lines,
+    cut_lines,
     filter_grid,
     joint_lines,
     line_filter,
@@ -138,18 +138,59 @@ def test_joint_lines_find_the_band_across_the_frame_not_the_cracks():
 
 def test_components_on_a_joint_line_are_dropped_the_rest_kept():
     gray, masks = _joint_scene()
+    lines = joint_lines(gray, RefineConfig())
     mask = masks["along"] | masks["crossing"] | masks["on_joint"]
-    kept, dropped = drop_on_lines(mask, joint_lines(gray, RefineConfig()), 0.5)
+    kept, dropped = cut_lines(mask, lines, 0.5)
     assert dropped == 1
     assert not kept[masks["on_joint"] & ~masks["crossing"]].any()
-    assert kept[masks["along"]].all() and kept[masks["crossing"]].all()
+    assert kept[masks["along"]].all() and kept[masks["crossing"] & ~lines].all()
+
+
+def test_a_crack_joined_to_the_joint_keeps_both_sides():
+    # As Otsu gives it when a crack crosses a joint: one component, crack and joint band
+    # together, most of it on the joint. The joint goes, the crack above and below stays.
+    gray, masks = _joint_scene()
+    lines = joint_lines(gray, RefineConfig())
+    joint = np.zeros_like(lines)
+    joint[196:205, :] = True
+    mask = masks["crossing"] | joint
+    assert cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] == 2
+    kept, _ = cut_lines(mask, lines, 0.5)
+    assert not kept[joint].any()
+    crossing = masks["crossing"] & ~lines
+    assert kept[crossing].all() and crossing[:185].any() and crossing[216:].any()
 
 
 def test_joint_filter_can_be_turned_off():
     gray, masks = _joint_scene()
     probs = np.ones((19, 31), np.float32)
     geometry = image_grid(gray.shape[1], gray.shape[0], (gray.shape[1], gray.shape[0]), (31, 19))
-    _, stats_on = refine(gray, probs, geometry, RefineConfig())
-    _, stats_off = refine(gray, probs, geometry, RefineConfig(joint_run_fraction=None))
+    mask_on, _ = refine(gray, probs, geometry, RefineConfig())
+    mask_off, stats_off = refine(gray, probs, geometry, RefineConfig(joint_run_fraction=None))
     assert stats_off["joint_components_dropped"] == 0
-    assert stats_on["joint_components_dropped"] >= 1
+    assert mask_off[198:203].mean() > 0.9       # the joint's band, found by Otsu
+    assert not mask_on[198:203].any()          # left out with the filter on
+
+
+def test_a_faint_crack_beside_a_joint_is_found_not_the_grain_around_it():
+    # A crack 25 px above a joint, faint (a third of the joint's darkness) but for a dark stretch,
+    # in one AOI with the joint. Otsu over the whole AOI puts the threshold between the surface and
+    # the joint: only the dark stretch passes. Without the joint's pixels, the faint rest passes too
+    # where it is connected to that stretch; the surface's grain around it does not.
+    gray, masks = _joint_scene()
+    gray[masks["along"] | masks["crossing"]] = 0.7
+    faint = masks["along"]
+    gray[faint] = 0.6
+    dark_stretch = faint.copy()
+    dark_stretch[:, :350] = False
+    dark_stretch[:, 450:] = False
+    gray[dark_stretch] = 0.35
+    aoi = np.ones(gray.shape, bool)
+    lines = joint_lines(gray, CONFIG)
+    alone, _ = otsu_in_aoi(gray, aoi, CONFIG)
+    beside, _ = otsu_in_aoi(gray, aoi, CONFIG, lines)
+    assert (alone & faint).sum() < 0.4 * faint.sum()
+    assert (beside & faint).sum() > 0.9 * faint.sum()
+    assert not (beside & lines).any()
+    surface = ~cv2.dilate(faint.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool) & ~lines
+    assert (beside & surface).sum() < 0.02 * faint.sum()
