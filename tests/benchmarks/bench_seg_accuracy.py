@@ -43,19 +43,19 @@ from segmentation.metrics import evaluate_seg
 from segmentation.segment import SegmentConfig, segment
 
 
-def score(images: list[Path], truth: dict[str, Path], mode: str, tmp: Path) -> dict:
+def score(images: list[Path], truth: dict[str, Path], mode: str, tmp: Path, base: SegmentConfig) -> dict:
     """Segment ``images`` and score them against truth files (linked into one folder by stem)."""
     truth_dir = tmp / f"truth_{mode}"
     truth_dir.mkdir()
     for stem, path in truth.items():
         os.symlink(path, truth_dir / f"{stem}{path.suffix}")
-    out = segment(images, tmp / f"out_{mode}", SegmentConfig(mode=mode, progress=False))
+    out = segment(images, tmp / f"out_{mode}", replace(base, mode=mode))
     r = evaluate_seg(out, truth_dir)
     r.pop("per_image")
     return r
 
 
-def real_data_rows(data: Path, tmp: Path) -> dict:
+def real_data_rows(data: Path, tmp: Path, base: SegmentConfig) -> dict:
     """The CrackForest (CNN and Otsu) and quay-wall test rows."""
     result = {}
     cfd = data / "crackforest"
@@ -64,13 +64,13 @@ def real_data_rows(data: Path, tmp: Path) -> dict:
         sub = tmp / f"cfd_{mode}"
         sub.mkdir()
         result[f"crackforest_{mode}"] = score(
-            cfd_images, {p.stem: cfd / "masks" / f"{p.stem}.png" for p in cfd_images}, mode, sub
+            cfd_images, {p.stem: cfd / "masks" / f"{p.stem}.png" for p in cfd_images}, mode, sub, base
         )
     quay = [s for site in ("h1", "k1") for s in yolo_samples(data / "quaywall" / site)]
     test = split(quay, seed=0)["test"]
     sub = tmp / "quay"
     sub.mkdir()
-    result["quaywall_test"] = score([s.image for s in test], {s.image.stem: s.boxes for s in test}, "cnn", sub)
+    result["quaywall_test"] = score([s.image for s in test], {s.image.stem: s.boxes for s in test}, "cnn", sub, base)
     result["quaywall_test"]["sites"] = sorted({s.source for s in test})
     return result
 
@@ -93,7 +93,8 @@ def _scaled_scene(scene: Path, factor: float, tmp: Path) -> Path:
     return path
 
 
-def sim_mission(scene: Path, scale: float, n_images: int, width_scale: float, tmp: Path) -> dict:
+def sim_mission(scene: Path, scale: float, n_images: int, width_scale: float, tmp: Path,
+                base: SegmentConfig) -> dict:
     """Simulate ``n_images`` stops of the scene's mission, segment them (CNN, Otsu), score against the full truth."""
     name, scene = str(scene), _scaled_scene(scene, width_scale, tmp)
     plan = make_plan(load_inspection_spec(scene))
@@ -115,7 +116,7 @@ def sim_mission(scene: Path, scale: float, n_images: int, width_scale: float, tm
     rows = {}
     for mode in ("cnn", "otsu"):
         t0 = time.monotonic()
-        out = segment(data / "images", tmp / f"sim_out_{mode}", SegmentConfig(mode=mode, progress=False))
+        out = segment(data / "images", tmp / f"sim_out_{mode}", replace(base, mode=mode))
         timings[f"segment_{mode}_s"] = round(time.monotonic() - t0, 1)
         r = evaluate_seg(out, data / "truth" / "masks")  # joints/ and widths/ beside masks/
         r.pop("per_image")
@@ -135,24 +136,26 @@ def main() -> None:
     ap.add_argument("--sim-images", type=int, default=24, help="stops of the mission to simulate (one shot each)")
     ap.add_argument("--sim-width-scale", type=float, default=1.0, help="multiply every crack width of the scene")
     ap.add_argument("--sim-only", action="store_true", help="only the --sim/--sim-mission rows")
+    ap.add_argument("--weights", type=Path, default=None, help="grid CNN weights (default: the shipped ones)")
     args = ap.parse_args()
+    base = SegmentConfig(progress=False, **({"weights": args.weights} if args.weights else {}))
     result = {}
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
         if args.sim_mission:
             sub = tmp / "mission"
             sub.mkdir()
-            rows = sim_mission(args.sim_mission, args.sim_scale, args.sim_images, args.sim_width_scale, sub)
+            rows = sim_mission(args.sim_mission, args.sim_scale, args.sim_images, args.sim_width_scale, sub, base)
             suffix = "" if args.sim_width_scale == 1.0 else f"_w{args.sim_width_scale:g}"
             for mode, row in rows.items():
                 result[f"sim_mission{suffix}_{mode}"] = row
         if not args.sim_only:
-            result.update(real_data_rows(args.data, tmp))
+            result.update(real_data_rows(args.data, tmp, base))
         if args.sim:
             test = split(mask_samples(args.sim), seed=0)["test"]
             sub = tmp / "sim"
             sub.mkdir()
-            result["sim_test"] = score([s.image for s in test], {s.image.stem: s.mask for s in test}, "cnn", sub)
+            result["sim_test"] = score([s.image for s in test], {s.image.stem: s.mask for s in test}, "cnn", sub, base)
     print(json.dumps(result, indent=1))
     write_json_atomic(args.out, result)
 
