@@ -151,19 +151,11 @@ def _walk_faces(region: RegionSpec) -> list[str]:
     return [face for face in ring if face in chosen]
 
 
-MAX_CORNER_STEP_DEG = 30.0
-"""Largest change of view direction between neighbouring columns round a pier's corner.
-
-With one corner column (45 degrees off each face) the pier scene's SfM broke into three
-models, face, corner and face: SIFT does not match a flat surface across 45 degrees of
-foreshortening. 30-degree steps (two corner columns) keep the flight one model."""
-
-
 def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: RegionSpec, standoff_m: float) -> Grid:
     """Stops along each face (strips) and, between adjacent faces, oblique corner columns.
 
     The corner columns stand on an arc round the edge at the standoff, looking at the
-    edge, in steps of at most :data:`MAX_CORNER_STEP_DEG` from one face's normal to the
+    edge, in steps of at most ``mission.corner_step_deg`` from one face's normal to the
     next, so the edge is seen head-on and the two faces' strips are linked for SfM
     (seed 002 flies round towers only; this is our extension for piers).
     """
@@ -191,7 +183,7 @@ def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: Region
         adjacent = WALK[(WALK.index(face) + 1) % 4] == following
         if mission.corner_shots and adjacent and (not is_last or len(faces) == 4):
             edge = face_point(spec, face, width, 0.0)
-            steps = math.ceil(90.0 / MAX_CORNER_STEP_DEG)
+            steps = math.ceil(90.0 / mission.corner_step_deg - 1e-9)
             for step in range(1, steps):
                 # Adjacent face normals are perpendicular: cos/sin of the turn mix them into a unit vector.
                 turn = math.radians(90.0 * step / steps)

@@ -138,6 +138,13 @@ class MissionSpec(Strict):
     max_alt_agl_m: PositiveFloat = 120.0
     allow_above_ceiling: bool = False
     corner_shots: bool = True
+    corner_step_deg: Annotated[float, Field(gt=0, le=90)] = 15.0
+    """Largest turn of the view between neighbouring columns round a box pier's corner (``corner_shots``).
+
+    SIFT does not match a flat face across much foreshortening: with one corner column (45 degrees)
+    the pier scene's SfM broke into face, corner and face; with two (30 degrees) into two models, one
+    per face, which the sfm stage joins by georegistering each on its own, so the second face's height
+    came from GPS alone (6 mm off at full size); with five (15 degrees) it is one model."""
     home_m: tuple[float, float] | None = None
     """Take-off point (x, y) in the ENU frame; default: on the ground below the first stop."""
 

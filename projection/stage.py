@@ -84,12 +84,15 @@ class ProjectionOptions(BaseModel):
     edge_band_min_mm: float = Field(25.0, ge=0)
     """... and at least this close, whatever the GSD: the Poisson mesh rounds an edge and runs on past it
     by about 2 cm, and the silhouette lands there (the full-size pier's stubs: 14 and 19 mm off the edge)."""
-    grazing_limit_deg: float = Field(55.0, gt=0, le=90)
+    grazing_limit_deg: float = Field(40.0, gt=0, le=90)
     """Hits more oblique than this are not used to place a crack: across the view the surface is
-    resolved cos(angle) as finely (0.57 at 55 degrees). A pier's corner columns see the far face at
-    60 degrees, for the SfM's sake; on the simulated pier the cracks placed from there were
-    artefacts, 30-80 mm wide. The tower's views reach about 52 degrees at their sides. Checked on the
-    mesh and, where the job names a structure, on its design surface (the mesh rounds corners off)."""
+    resolved cos(angle) as finely (0.77 at 40 degrees). A pier's corner columns see both faces at 45
+    to 75 degrees, for the SfM's sake; cracks placed from there were artefacts (30-80 mm wide from 60
+    degrees; 18 false ones on the half-size pier from the 45-degree column, which 55 let through: precision
+    0.18, 1.0 at 40). The tower's views reach about 52 degrees at their sides: at 40, not 55, the demo
+    placed its cracks 1.58 mm from the truth instead of 1.89 and the wide-crack scene measured widths
+    within 5.7 % instead of 9.1 %, no crack lost. Checked on the mesh and, where the job names a
+    structure, on its design surface (the mesh rounds corners off)."""
 
 
 def load_views(model_dir: Path) -> dict[str, PosedCamera]:

@@ -94,20 +94,30 @@ def test_box_pier_strips_and_corner_shots():
     plan = make_plan(pier)
     d = plan.derived
     corners = [wp for wp in plan.waypoints if wp.kind == "corner"]
-    # South then east are adjacent: two corner columns between them, 30 and 60 degrees round the edge.
-    assert d["corner_columns"] == 2
-    assert len(corners) == 2 * d["rows"]
+    # South then east are adjacent: five corner columns between them, every 15 degrees round the edge.
+    assert d["corner_columns"] == 5
+    assert len(corners) == 5 * d["rows"]
     # Footprint 6.17 mm x 0.8 m / 4.5 mm = 1.0969 m; 40 % of it = 0.4388 m per strip:
-    # south (2.0 m) -> ceil(4.56) + 1 = 6 columns, east (1.2 m) -> ceil(2.73) + 1 = 4 columns, + 2 corner.
-    assert d["columns"] == 6 + 4 + 2
+    # south (2.0 m) -> ceil(4.56) + 1 = 6 columns, east (1.2 m) -> ceil(2.73) + 1 = 4 columns, + 5 corner.
+    assert d["columns"] == 6 + 4 + 5
     south = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.y < -0.6]
     assert south and all(wp.heading_deg == pytest.approx(0.0) for wp in south)
     east = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.x > 1.0]
     assert east and all(wp.heading_deg == pytest.approx(270.0) for wp in east)
-    assert sorted({round(wp.heading_deg, 6) for wp in corners}) == [300.0, 330.0]
+    assert sorted({round(wp.heading_deg, 6) for wp in corners}) == [285.0, 300.0, 315.0, 330.0, 345.0]
     edge = np.array([1.0, -0.6])  # the south-east edge
     assert all(math.hypot(wp.x - edge[0], wp.y - edge[1]) == pytest.approx(0.8) for wp in corners)
     assert _route_clearances(plan, pier.structure).min() >= 0.5 - 1e-3
+
+
+@pytest.mark.parametrize(("step_deg", "headings"), [(30.0, [300.0, 330.0]), (45.0, [315.0]), (90.0, []),
+                                                   (40.0, [300.0, 330.0])])  # at most 40: three 30-degree turns
+def test_corner_step_sets_the_corner_columns(step_deg, headings):
+    pier = load_inspection_spec(SCENES / "pier_face.yaml")
+    plan = make_plan(pier.model_copy(update={"mission": pier.mission.model_copy(update={"corner_step_deg": step_deg})}))
+    corners = [wp for wp in plan.waypoints if wp.kind == "corner"]
+    assert sorted({round(wp.heading_deg, 6) for wp in corners}) == headings
+    assert plan.derived["corner_columns"] == len(headings)
 
 
 def test_rotated_box_faces_turn_with_the_pier():

@@ -31,7 +31,9 @@ SCENE = {
                   "reference": {"lat": 47.37, "lon": 8.54, "alt_m": 410.0}},
     "camera": {"sensor_width_mm": 6.17, "sensor_height_mm": 4.63, "width_px": 2000, "height_px": 1500,
                "focal_mm": 4.5},
-    "mission": {"standoff_m": 0.8, "overlap": 0.6, "vertical_overlap": 0.6, "scheme": "vertical", "burst": 1},
+    # Corner columns every 30 degrees, not the default 15: the faces stay two models, so the join is tested.
+    "mission": {"standoff_m": 0.8, "overlap": 0.6, "vertical_overlap": 0.6, "scheme": "vertical", "burst": 1,
+                "corner_step_deg": 30.0},
     "region": {"faces": ["south", "east"], "height_m": [1.2, 1.8]},
     "surface": {"seed": 11, "albedo": 0.6, "stains": 2},
 }
