@@ -31,6 +31,9 @@ from scipy.spatial import cKDTree
 
 from projection.pieces import Piece
 
+GAP_CONE_DEG = 30.0
+"""Half-angle of the forward cone across a short gap (``cluster_pieces``, ``CollinearRule.short_gap_m``)."""
+
 
 @dataclass
 class MergedCrack:
@@ -131,7 +134,7 @@ def _gap_links(groups: list[list[int]], pieces: list[Piece], gap_m: float, link_
 
 
 def cluster_pieces(pieces: list[Piece], link_m: float, gap_m: float = 0.0,
-                   max_angle_deg: float = 30.0) -> list[list[int]]:
+                   max_angle_deg: float = GAP_CONE_DEG) -> list[list[int]]:
     """Groups of piece indices: points within ``link_m`` of each other, or ends facing across a gap < ``gap_m``."""
     if not pieces:
         return []
@@ -242,6 +245,12 @@ class CollinearRule:
     max_angle_deg: float
     """Each end lies in the other's forward cone of this half-angle (blunted by ``link_m``)."""
     link_m: float
+    short_gap_m: float = 0.0
+    """A gap up to this long is the pieces' gap rule again (``cluster_pieces``), on the cracks' own
+    polylines: no length ratio, the cone of ``short_angle_deg``. The pieces' ends are not the
+    crack's: the half-size pier's P1 stayed two cracks across 29 mm (26 GSD), 37 and 23 degrees
+    off the two polylines' directions, 3.5 and 0 mm outside their 30-degree cones."""
+    short_angle_deg: float = GAP_CONE_DEG
 
 
 def _arc(points: np.ndarray) -> np.ndarray:
@@ -273,11 +282,13 @@ def _best_bridge(cracks: list[MergedCrack], rule: CollinearRule) -> tuple[int, i
         for b, end_b, point_b, out_b in ends[k + 1:]:
             gap = point_b - point_a
             length = float(np.linalg.norm(gap))
+            short = length <= rule.short_gap_m
             if (a == b or length >= best_gap or length > rule.max_gap_m
-                    or length > rule.gap_ratio * min(lengths[a], lengths[b])):
+                    or (not short and length > rule.gap_ratio * min(lengths[a], lengths[b]))):
                 continue
-            if (cone_distance(gap, out_a, rule.max_angle_deg) <= rule.link_m
-                    and cone_distance(-gap, out_b, rule.max_angle_deg) <= rule.link_m):
+            angle = rule.short_angle_deg if short else rule.max_angle_deg
+            if (cone_distance(gap, out_a, angle) <= rule.link_m
+                    and cone_distance(-gap, out_b, angle) <= rule.link_m):
                 best, best_gap = (a, end_a, b, end_b), length
     return best
 

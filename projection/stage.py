@@ -188,7 +188,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
     collinear = CollinearRule(options.collinear_gap_ratio, options.collinear_max_gap_gsd * gsd_m,
-                              options.collinear_angle_deg, options.link_gsd * gsd_m)
+                              options.collinear_angle_deg, options.link_gsd * gsd_m, options.gap_gsd * gsd_m)
     merged = merge_pieces(cracks_only, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
                           options.min_branch_mm / 1e3, options.gap_gsd * gsd_m,
                           collinear if options.collinear_gap_ratio > 0 else None)

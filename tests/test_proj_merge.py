@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from projection.measure import crack_record
-from projection.merge import CollinearRule, cluster_pieces, cone_distance, merge_pieces
+from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
 from projection.pieces import Piece, PlacedPoints
 
 GSD = 1e-3
@@ -118,6 +118,25 @@ def test_cracks_not_in_line_or_too_far_stay_apart(second, why):
     cracks = merged([piece((0, 0), (0, 0.2)), piece(*second, segment=1)])
     assert len(cracks) == 2, why
     assert all(not c.bridges for c in cracks)
+
+
+def test_a_short_gap_between_cracks_takes_the_gap_rule_cone():
+    # The half-size pier's P1: two cracks 29 mm apart (under the 30 GSD gap rule here), the gap
+    # 37 degrees off the lower one's direction. The 15-degree cone of the long bridges misses it;
+    # across a gap the gap rule would bridge, the cracks' own polylines get its 30-degree cone.
+    def crack(start, end):
+        line = np.linspace(np.array([start[0], 0.0, start[1]]), np.array([end[0], 0.0, end[1]]), 100)
+        return MergedCrack(main=line, main_widths_mm=np.full(100, 0.8))
+    turn = np.radians(37.0)
+    lower = crack((0.0, 0.0), (0.0, 0.3))
+    start = (0.029 * np.sin(turn), 0.3 + 0.029 * np.cos(turn))
+    upper = crack(start, (start[0] + 0.05, start[1] + 0.25))
+    long_only = CollinearRule(gap_ratio=0.5, max_gap_m=300 * GSD, max_angle_deg=15.0, link_m=LINK)
+    assert len(join_collinear([lower, upper], long_only)) == 2
+    with_short = CollinearRule(gap_ratio=0.5, max_gap_m=300 * GSD, max_angle_deg=15.0, link_m=LINK,
+                               short_gap_m=GAP)
+    joined = join_collinear([lower, upper], with_short)
+    assert len(joined) == 1 and joined[0].bridges == [99]
 
 
 def test_a_chain_of_three_joins_end_to_end():
