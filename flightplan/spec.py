@@ -144,8 +144,8 @@ class MissionSpec(Strict):
     SIFT does not match a flat face across much foreshortening: with one corner column (45 degrees)
     the pier scene's SfM broke into face, corner and face; with two (30 degrees) into two models, one
     per face, which the sfm stage joins by georegistering each on its own, so the second face's height
-    came from GPS alone (6 mm off at full size); with five (15 degrees) the half-size pier is one
-    model, 120 of 120 images."""
+    came from GPS alone (6 mm off at full size); with five (15 degrees) the pier is one model at half
+    and at full size, 120 of 120 images."""
     home_m: tuple[float, float] | None = None
     """Take-off point (x, y) in the ENU frame; default: on the ground below the first stop."""
 
