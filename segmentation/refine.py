@@ -390,8 +390,8 @@ def refine(
     mask = pixel_filter(raw, config)
     on_joints = 0
     if lines is not None and mask.any():
+        # Otsu left the bands out, so nothing is cut here: what goes is what runs along a band.
         mask, on_joints = cut_lines(mask, lines, config.joint_max_share)
-        mask = pixel_filter(mask, config)  # what the cut left of a joint's halo: crumbs
     steps = 0
     if config.min_valley_symmetry is not None and mask.any():
         mask, steps = drop_steps(gray, mask, config.min_valley_symmetry, config.valley_margin_px)
