@@ -15,15 +15,11 @@ import numpy as np
 from flightplan.sim.chart import chart_for
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
 from flightplan.structures import box_face_index
-from projection.merge import MergedCrack
+from projection.merge import MergedCrack, arc_length_m
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 ORIENTATION_TOLERANCE_DEG = 30.0
 """Within this of the vertical (horizontal) surface direction a crack is vertical (horizontal)."""
-
-
-def _arc_mm(points: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]) * 1000.0
 
 
 def orientation(main: np.ndarray, branched: bool) -> str:
@@ -58,7 +54,7 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     lengths, areas, sampled = [], [], []
     bridged_mm = 0.0
     for number, (points, widths) in enumerate(paths):
-        s = _arc_mm(points)
+        s = arc_length_m(points) * 1000.0
         # A bridge (merge.join_collinear) counts in the length; no image measured a width on it.
         seen = np.ones(max(len(points) - 1, 0), dtype=bool)
         if number == 0:
@@ -72,7 +68,7 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     length, area = float(sum(lengths)), float(sum(areas))
     samples = np.concatenate(sampled)
     max_width = float(max(w.max() for _, w in paths))
-    s_main = _arc_mm(crack.main)
+    s_main = arc_length_m(crack.main) * 1000.0
     middle = crack.main[int(np.searchsorted(s_main, s_main[-1] / 2.0))] if len(crack.main) else crack.main[0]
     # Width uncertainty: the spread of the per-image widths about the polyline's, and a quarter
     # pixel of edge localisation, in quadrature.

@@ -35,6 +35,11 @@ GAP_CONE_DEG = 30.0
 """Half-angle of the forward cone across a short gap (``cluster_pieces``, ``CollinearRule.short_gap_m``)."""
 
 
+def arc_length_m(points: np.ndarray) -> np.ndarray:
+    """(n,) arc length along a polyline (n, 3) at each of its points, from 0 at the first."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
 @dataclass
 class MergedCrack:
     """A crack after the merge: main polyline, branches, and where its points came from."""
@@ -48,6 +53,11 @@ class MergedCrack:
     """Robust spread (1.4826 MAD) of the point widths about the polyline's widths."""
     bridges: list[int] = field(default_factory=list)
     """Segments ``(k, k + 1)`` of ``main`` that bridge a gap no image saw a crack in."""
+
+    @property
+    def length_m(self) -> float:
+        """Length along the main polyline and the branches (bridges included)."""
+        return float(sum(arc_length_m(points)[-1] for points in (self.main, *(b for b, _ in self.branches))))
 
 
 def _groups(links: np.ndarray, count: int) -> list[list[int]]:
@@ -253,17 +263,13 @@ class CollinearRule:
     short_angle_deg: float = GAP_CONE_DEG
 
 
-def _arc(points: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
 def _line_ends(main: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """(end point, outward unit direction) at the start and the end of a polyline.
 
     The direction is the chord to the end from a third of the way along, so that a meander
     near the end does not turn it: only a long crack's ends take part in a long bridge.
     """
-    arc = _arc(main)
+    arc = arc_length_m(main)
     if len(main) < 2 or arc[-1] <= 0:
         return []
     third = arc[-1] / 3.0
@@ -275,7 +281,7 @@ def _line_ends(main: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def _best_bridge(cracks: list[MergedCrack], rule: CollinearRule) -> tuple[int, int, int, int] | None:
     """(crack a, its end 0/1, crack b, its end 0/1) of the shortest admissible bridge, or None."""
-    lengths = [_arc(c.main)[-1] for c in cracks]
+    lengths = [arc_length_m(c.main)[-1] for c in cracks]
     ends = [(i, e, point, out) for i, c in enumerate(cracks) for e, (point, out) in enumerate(_line_ends(c.main))]
     best, best_gap = None, np.inf
     for k, (a, end_a, point_a, out_a) in enumerate(ends):

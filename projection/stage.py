@@ -197,10 +197,12 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
     edges = [m for m in merged if along_box_edge(structure, m.main, band_m)]
     rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
-    kept = [m for m in merged if _length_mm(m) >= options.min_length_mm and id(m) not in rejected]
+    short = [m for m in merged if m.length_m * 1000.0 < options.min_length_mm]
+    rejected |= {id(m) for m in short}
+    kept = [m for m in merged if id(m) not in rejected]
     timings["merge"] = time.perf_counter() - merge_begin
     measured = [crack_record("", crack, structure, gsd_mm, _seen_in(views, caster, crack.main))
-                for crack in sorted(kept, key=lambda m: (-_length_mm(m)))]
+                for crack in sorted(kept, key=lambda m: -m.length_m)]
     records = [record for record in measured
                if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
     for number, record in enumerate(records, start=1):
@@ -216,17 +218,12 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
              "collinear_bridges": sum(len(m.bridges) for m in merged),
              "edge_lines_rejected": len(edges),
-             "dropped_short": len([m for m in merged if _length_mm(m) < options.min_length_mm]),
+             "dropped_short": len(short),
              "dropped_stubby": len(measured) - len(records),
              "cracks": len(records), "gsd_mm": gsd_mm,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / "cracks.json", document), write_json_atomic(out_dir / "stats.json", stats)]
-
-
-def _length_mm(crack) -> float:
-    paths = [crack.main, *(points for points, _ in crack.branches)]
-    return float(sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in paths)) * 1000.0
 
 
 def mesh_file(mesh_dir: Path) -> Path:
