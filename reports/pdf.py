@@ -436,16 +436,21 @@ def _num(decimals: int, unit: str = "") -> Callable[[Any], str]:
     return lambda v: f"{float(v):.{decimals}f}{unit}"
 
 
+SHOWN_ENTRIES = 8
+"""Entries of a stats list or mapping a report cell shows (:func:`_text`)."""
+
+
 def _text(value: Any) -> str:
-    """A stats value as one line: lists and mappings show their first 8 entries (a 96-image job's
-    per-image Otsu thresholds made a table cell taller than the page, and reportlab cannot split one)."""
+    """A stats value as one line: lists and mappings show their first ``SHOWN_ENTRIES`` entries (a
+    96-image job's per-image Otsu thresholds made a table cell taller than the page, and reportlab
+    cannot split one)."""
     if isinstance(value, dict):
         items = list(value.items())
-        shown = ", ".join(f"{k} {_text(v)}" for k, v in items[:8])
-        return shown + (f", {ELLIPSIS} ({len(items)} in all)" if len(items) > 8 else "")
+        shown = ", ".join(f"{k} {_text(v)}" for k, v in items[:SHOWN_ENTRIES])
+        return shown + (f"{ELLIPSIS} ({len(items)} in all)" if len(items) > SHOWN_ENTRIES else "")
     if isinstance(value, list):
-        return f"{len(value)}" + (f": {', '.join(map(str, value[:8]))}{ELLIPSIS if len(value) > 8 else ''}"
-                                  if value else "")
+        more = ELLIPSIS if len(value) > SHOWN_ENTRIES else ""
+        return f"{len(value)}" + (f": {', '.join(map(str, value[:SHOWN_ENTRIES]))}{more}" if value else "")
     if isinstance(value, bool):
         return "yes" if value else "no"
     return f"{value:g}" if isinstance(value, float) else str(value)

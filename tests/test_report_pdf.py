@@ -188,3 +188,4 @@ def test_a_long_stats_mapping_stays_one_short_line():
     thresholds = {"grid": [0.5, 0.3], "otsu": {f"{k:04d}_1.jpg": [0.01, 0.02, 0.03] for k in range(96)}}
     line = _text(thresholds)
     assert len(line) < 400 and "(96 in all)" in line and line.startswith("grid 2: 0.5, 0.3")
+    assert ", , " not in line  # one separator before the ellipsis
