@@ -391,6 +391,15 @@ class PosedCamera:
         cam += self.cam_from_world[:, 3]
         return self.camera.img_from_cam(cam), cam[:, 2]
 
+    def in_frame(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (n, 2) of world ``points`` and (n,) True where they fall in front of the camera, inside
+        the image (pixel centres' half-open range [0, size))."""
+        xy, depth = self.project(points)
+        width, height = self.size
+        with np.errstate(invalid="ignore"):
+            inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
+        return xy, inside
+
 
 @dataclass(frozen=True)
 class RayHits:

@@ -153,9 +153,7 @@ def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, points: np.ndarr
     """Images in whose frame most of the crack's points are visible (occlusion checked on the mesh)."""
     seen = []
     for name, view in views.items():
-        xy, depth = view.project(points)
-        width, height = view.size
-        inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
+        _, inside = view.in_frame(points)
         if inside.mean() >= 0.5 and caster.visible_from(view, points[inside]).mean() >= 0.5:
             seen.append(name)
     return seen

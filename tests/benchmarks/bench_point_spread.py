@@ -48,9 +48,7 @@ def spread(workspace: Path) -> dict:
         true_view = true_views.get(name)
         if true_view is None:
             continue
-        xy, depth = true_view.project(points)
-        width, height = true_view.size
-        inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
+        xy, inside = true_view.in_frame(points)
         inside[inside] = true_caster.visible_from(true_view, points[inside])
         if not inside.any():
             continue
