@@ -185,11 +185,12 @@ def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
     """Crack pixels: per AOI component, Otsu on the darkness values inside it (seed 002, "Adaptive threshold").
 
     Returns (mask, thresholds). A component whose values are all equal has no crack. The
-    bands of ``lines`` (joints) and their edges are never crack pixels. Within
-    ``joint_band_px`` of a band, a component that holds one gets a hysteresis: a pixel above
-    Otsu without the band's pixels (the joint's far darker pixels set the threshold above a
-    faint crack beside it) is kept when connected to one above Otsu with them (on its own the
-    lower threshold picks the grain of the surface beside the joint).
+    bands of ``lines`` (joints) and their edges are never crack pixels. A component that holds
+    a band is thresholded by Otsu without the band's pixels (the joint's far darker pixels set
+    the threshold above a faint crack), but within ``joint_band_px`` of the band as a
+    hysteresis: a pixel above that threshold is kept when connected to one above Otsu with the
+    band's pixels or to one beyond the zone (on its own the lower threshold picks the grain of
+    the surface beside the joint).
     """
     dark = darkness(gray, config.background_px, config.smoothing_px)
     n, labels = cv2.connectedComponents(aoi_px.astype(np.uint8), connectivity=8)
@@ -212,8 +213,11 @@ def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
         rest = dark[off_band]
         if len(rest) == 0 or rest.max() <= rest.min():
             continue
-        strong = off_band & (dark > t)
-        candidates = strong | (off_band & near & (dark > float(threshold_otsu(rest))))
+        above_rest = off_band & (dark > float(threshold_otsu(rest)))
+        # Away from the band, the band's pixels have no say: an AOI that runs along a joint and on down
+        # a faint crack had the crack thresholded by the joint's Otsu (a sub-GSD crack kept 74 of 2,190 px).
+        strong = (off_band & (dark > t)) | (above_rest & ~near)
+        candidates = strong | (above_rest & near)
         parts, part_labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
         seeded = np.zeros(parts, bool)
         seeded[part_labels[strong]] = True
@@ -267,7 +271,8 @@ def joint_lines(gray: np.ndarray, config: RefineConfig) -> np.ndarray:
     factor = min(1.0, 1500.0 / width)
     small = cv2.resize(gray.astype(np.float32), None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
     band = max(3, int(config.joint_band_px) | 1)
-    dark = cv2.morphologyEx(cv2.GaussianBlur(small, (0, 0), 1.0), cv2.MORPH_BLACKHAT,
+    small = cv2.GaussianBlur(small, (0, 0), 1.0)
+    dark = cv2.morphologyEx(small, cv2.MORPH_BLACKHAT,
                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (band, band)))
     if float(dark.max()) <= float(dark.min()):
         return np.zeros(gray.shape, bool)
@@ -275,24 +280,108 @@ def joint_lines(gray: np.ndarray, config: RefineConfig) -> np.ndarray:
     lines = np.zeros_like(dark_mask)
     for axis, length in ((1, small.shape[1]), (0, small.shape[0])):
         run = max(3, int(round(config.joint_run_fraction * length)))
-        element = cv2.getStructuringElement(cv2.MORPH_RECT, (run, 1) if axis == 1 else (1, run))
-        opened = cv2.morphologyEx(dark_mask, cv2.MORPH_OPEN, element)
-        # A band, not a dark region: dense texture (asphalt, a stain) also holds long straight runs,
-        # but as a blob far thicker than the kernel's band.
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
-        for k in range(1, n):
-            extent = stats[k, cv2.CC_STAT_WIDTH if axis == 1 else cv2.CC_STAT_HEIGHT]
-            if stats[k, cv2.CC_STAT_AREA] <= 0.5 * band * extent:
-                lines |= _band_across(labels == k, dark_mask, axis, stats[k, cv2.CC_STAT_AREA] / extent)
+        evidence = line_evidence(small, axis, run // 2)
+        # Joints are tracked through the black-hat's mask, faint (formwork) lines through their own
+        # evidence: mixed, the grain's specks in the one pulled the other's track off its line.
+        faint_seeds = (evidence > FAINT_LINE_Z).astype(np.uint8)
+        faint_track = (evidence > FAINT_TRACK_Z).astype(np.uint8)
+        for seeds, track, max_rms in ((dark_mask, dark_mask, None), (faint_seeds, faint_track, FAINT_MAX_RMS_PX)):
+            lines |= _straight_bands(seeds, track, axis, run, band, max_rms)
     lines = cv2.dilate(lines, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     return cv2.resize(lines, (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+RIDGE_OFFSET_PX = 3
+"""Faint lines (:func:`line_evidence`): a pixel's ridge is its mean with the pixels this far on either
+side across the line, less its own value; at up to 1500 px of image width a formwork line is 2-4 px."""
+FAINT_LINE_Z, FAINT_TRACK_Z = 3.0, 2.0
+"""Faint lines: robust z-scores of the averaged ridge that start a line's run and that it is tracked
+through. On the demo's frames (1000 × 750 px) its formwork lines, 12 % darker than the concrete over
+2.5 mm, score 5-12 along their whole length; the concrete's grain exceeds 3 on 0.8 % of the pixels,
+in specks, not in runs."""
+FAINT_MAX_RMS_PX = 1.0
+"""Faint lines: a track straighter than this (RMS off its cubic, px at up to 1500 px) is a formwork line.
+The evidence is wider than the line, and so is the band the black-hat's tracks are allowed; formwork
+lines tracked 0.0-0.8 px on the simulated towers, the meandering road cracks of CrackForest that the
+evidence followed across the frame 1.2-2.2 (its straight slab joints 0.3-0.5)."""
+FAINT_MAX_SLOPE = 0.105
+"""Faint lines: the ridge is averaged along lines up to this slope (6°) off the axis, the steepest kept.
+Seen off-centre, a level line on a tower curves in the image (a conic: 0.03 at the demo's frame edges);
+averaged along the axis alone, it faded to z 2 there and the track was lost."""
+
+
+EVIDENCE_SHRINK = 2
+"""Faint lines: the ridge is averaged along the line on this many times fewer columns (rows, vertical):
+half the time (0.4 s for both axes at 1500 × 1125 px, on a busy machine). At 4 the evidence of a
+crack meandering 6 px beside a joint came out smooth enough to be tracked as a straight line."""
+
+
+def _line_kernel(length_px: int, slope: float) -> np.ndarray:
+    """Averaging kernel along a line of ``slope`` (rows per column) through its centre, ``length_px`` columns long."""
+    half_rows = int(np.ceil(abs(slope) * length_px / 2))
+    kernel = np.zeros((2 * half_rows + 1, length_px), np.float32)
+    rows = half_rows + slope * (np.arange(length_px) - (length_px - 1) / 2)
+    below = np.floor(rows).astype(int)
+    share = (rows - below).astype(np.float32)  # linear interpolation between the two rows it passes
+    np.add.at(kernel, (below, np.arange(length_px)), 1 - share)
+    np.add.at(kernel, (np.minimum(below + 1, 2 * half_rows), np.arange(length_px)), share)
+    return kernel / length_px
+
+
+def line_evidence(gray: np.ndarray, axis: int, length_px: int) -> np.ndarray:
+    """Robust z-score of a faint straight line along ``axis`` (1: horizontal, 0: vertical) at each pixel.
+
+    A formwork line is a few per cent darker than the concrete over a few pixels: too faint for the
+    black-hat's Otsu, whose threshold the pores and the aggregate set. Along the line, though, it goes
+    on across the frame while the grain does not: the ridge (the mean of the pixels ``RIDGE_OFFSET_PX``
+    either side across the line, less the pixel; slow shading cancels) averaged over ``length_px``
+    along it (the best of the slopes up to ``FAINT_MAX_SLOPE``) keeps the line and averages the grain
+    down. The z-score takes the median and the MAD of the whole image (most of it is no line).
+    """
+    across = gray if axis == 1 else gray.T
+    offset = RIDGE_OFFSET_PX
+    ridge = np.zeros_like(across, dtype=np.float32)
+    ridge[offset:-offset] = (across[: -2 * offset] + across[2 * offset :]) / 2 - across[offset:-offset]
+    # Averaged along the line anyway: done on EVIDENCE_SHRINK times fewer columns, the rows (across) kept.
+    columns = max(1, ridge.shape[1] // EVIDENCE_SHRINK)
+    shrunk = cv2.resize(ridge, (columns, ridge.shape[0]), interpolation=cv2.INTER_AREA)
+    factor = ridge.shape[1] / columns
+    length = max(3, int(round(length_px / factor)))
+    step = 1.5 / length  # the kernel's ends move 0.75 px from one slope to the next
+    averaged = None
+    for slope in np.arange(-FAINT_MAX_SLOPE * factor, FAINT_MAX_SLOPE * factor + step / 2, step):
+        along = cv2.filter2D(shrunk, -1, _line_kernel(length, float(slope)), borderType=cv2.BORDER_REFLECT)
+        averaged = along if averaged is None else np.maximum(averaged, along)
+    averaged = cv2.resize(averaged, (ridge.shape[1], ridge.shape[0]), interpolation=cv2.INTER_LINEAR)
+    median = float(np.median(averaged))
+    spread = 1.4826 * float(np.median(np.abs(averaged - median)))
+    z = (averaged - median) / max(spread, 1e-9)
+    return z if axis == 1 else z.T
+
+
+def _straight_bands(seeds: np.ndarray, track: np.ndarray, axis: int, run: int, band: int,
+                    max_rms_px: float | None = None) -> np.ndarray:
+    """The bands of the runs of ``seeds`` at least ``run`` long along ``axis``, each tracked through ``track``
+    (:func:`_band_across`, ``max_rms_px`` its straightness)."""
+    element = cv2.getStructuringElement(cv2.MORPH_RECT, (run, 1) if axis == 1 else (1, run))
+    opened = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, element)
+    lines = np.zeros_like(seeds)
+    # A band, not a dark region: dense texture (asphalt, a stain) also holds long straight runs,
+    # but as a blob far thicker than the kernel's band.
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    for k in range(1, n):
+        extent = stats[k, cv2.CC_STAT_WIDTH if axis == 1 else cv2.CC_STAT_HEIGHT]
+        if stats[k, cv2.CC_STAT_AREA] <= 0.5 * band * extent:
+            lines |= _band_across(labels == k, track, axis, stats[k, cv2.CC_STAT_AREA] / extent, max_rms_px)
+    return lines
 
 
 SPAN_FRACTION = 0.7
 """Share of the image's width (height) a tracked joint must cross."""
 
 
-def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: float) -> np.ndarray:
+def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: float,
+                 max_rms_px: float | None = None) -> np.ndarray:
     """The band a straight stretch ``seed`` of a joint belongs to, followed to the image's edges.
 
     Seen off-centre, a horizontal joint on a tower is a conic in the image, not a line: the
@@ -301,10 +390,11 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
     centre is predicted from the local slope and taken as the mean of the dark pixels
     within half a band of it; the track ends after a band's length without any. A track that
     crosses less than ``SPAN_FRACTION`` of the image, or strays from a smooth cubic by more
-    than half a band, is not a joint's (nothing is returned).
+    than ``max_rms_px`` (RMS; None: half a band, at least 1.5 px), is not a joint's (nothing is
+    returned).
     """
     if axis == 0:  # vertical: the same on the transposed image
-        return _band_across(seed.T, dark.T, 1, thickness_px).T
+        return _band_across(seed.T, dark.T, 1, thickness_px, max_rms_px).T
     rows, cols = np.nonzero(seed)
     first, last = int(cols.min()), int(cols.max())
     centre = {int(c): float(rows[cols == c].mean()) for c in np.unique(cols)}
@@ -336,7 +426,8 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
         return band
     curve = np.polynomial.Polynomial.fit(columns, path, 3)
     residual = path - curve(columns)
-    if np.ptp(columns) < SPAN_FRACTION * (width - 1) or float(np.sqrt(np.mean(residual**2))) > max(1.5, half):
+    max_rms_px = max(1.5, half) if max_rms_px is None else max_rms_px
+    if np.ptp(columns) < SPAN_FRACTION * (width - 1) or float(np.sqrt(np.mean(residual**2))) > max_rms_px:
         return band
     # The band runs on where the tracker lost it for a few columns (a crack crossing, a light patch)
     # and on to the frame's edges: left there, the joint's stretches were taken for cracks. Between

@@ -194,3 +194,56 @@ def test_a_faint_crack_beside_a_joint_is_found_not_the_grain_around_it():
     assert not (beside & lines).any()
     surface = ~cv2.dilate(faint.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool) & ~lines
     assert (beside & surface).sum() < 0.02 * faint.sum()
+
+
+def _grainy_surface(height: int, width: int, seed: int) -> np.ndarray:
+    """Concrete-like gray: noise and dark pores, whose black-hat outweighs a faint line's."""
+    rng = np.random.default_rng(seed)
+    gray = np.full((height, width), 0.6, np.float32) + rng.normal(0, 0.015, (height, width)).astype(np.float32)
+    for row, col in zip(rng.integers(0, height, 1500), rng.integers(0, width, 1500), strict=True):
+        cv2.circle(gray, (int(col), int(row)), int(rng.integers(1, 3)), 0.35, -1)
+    return gray
+
+
+def test_joint_lines_find_a_faint_curved_formwork_line_not_a_crack():
+    # A formwork line 0.05 darker than the concrete (its pores: 0.25), 3 px wide and sagging 8 px across the
+    # frame (a level line seen off-centre on a tower), on grain whose pores are far darker.
+    height, width = 600, 800
+    gray = _grainy_surface(height, width, 3)
+    x = np.arange(width)
+    line = np.zeros((height, width), np.uint8)
+    cv2.polylines(line, [np.column_stack([x, 300 + 8 * ((x - 400) / 400.0) ** 2]).astype(np.int32)], False, 1, 3)
+    gray[line > 0] -= 0.05
+    crack = np.zeros((height, width), np.uint8)
+    y = np.arange(50, 550)
+    cv2.polylines(crack, [np.column_stack([150 + 40 * np.sin(y / 50.0), y]).astype(np.int32)], False, 1, 2)
+    gray[crack > 0] = 0.3
+    lines = joint_lines(gray, CONFIG)
+    on_line = line.astype(bool)
+    on_line[:, 130:200] = False  # where the crack crosses it
+    assert lines[on_line].mean() > 0.9
+    crack_off_line = crack.astype(bool)
+    crack_off_line[285:320] = False
+    assert lines[crack_off_line].mean() < 0.05
+    assert lines.mean() < 0.03
+
+
+def test_an_aoi_along_a_joint_and_down_a_faint_crack_keeps_the_crack():
+    # One AOI: cells along a joint and down a faint crack that leaves it. With the joint in the
+    # histogram Otsu splits joint from the rest and the crack went; away from the joint's zone
+    # the crack is thresholded without the joint's pixels.
+    gray, _ = _joint_scene()
+    crack = np.zeros(gray.shape, np.uint8)
+    y = np.arange(205, 390)
+    cv2.polylines(crack, [np.column_stack([300 + 15 * np.sin(y / 25.0), y]).astype(np.int32)], False, 1, 2)
+    gray[crack > 0] = 0.6
+    aoi = cv2.dilate(crack, np.ones((33, 33), np.uint8)).astype(bool)
+    aoi[186:215, :360] = True  # along the joint, clear of the scene's other cracks
+    lines = joint_lines(gray, CONFIG)
+    mask, _ = otsu_in_aoi(gray, aoi, CONFIG, lines)
+    far = crack.astype(bool)
+    far[:200 + CONFIG.joint_band_px + 5] = False
+    assert far.any() and (mask & far).sum() > 0.9 * far.sum()
+    assert not (mask & lines).any()
+    surface = aoi & ~cv2.dilate(crack, np.ones((9, 9), np.uint8)).astype(bool) & ~lines
+    assert (mask & surface).sum() < 0.05 * crack.sum()
