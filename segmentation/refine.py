@@ -180,6 +180,15 @@ def line_edges(lines: np.ndarray, reach_px: int = LINE_EDGE_PX) -> np.ndarray:
     return cv2.dilate(lines.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))).astype(bool)
 
 
+def _edges_in_box(lines: np.ndarray, box: tuple[slice, slice], reach_px: int) -> np.ndarray:
+    """:func:`line_edges` of ``lines`` inside ``box`` only (the lines within ``reach_px`` of it count): the
+    83-px dilation of a whole 20-MP frame took 0.7 s, and only the AOIs that hold a band need it."""
+    rows, cols = box
+    top, left = max(rows.start - reach_px, 0), max(cols.start - reach_px, 0)
+    around = line_edges(lines[top:rows.stop + reach_px, left:cols.stop + reach_px], reach_px)
+    return around[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left]
+
+
 def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
                 lines: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
     """Crack pixels: per AOI component, Otsu on the darkness values inside it (seed 002, "Adaptive threshold").
@@ -193,36 +202,40 @@ def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
     the surface beside the joint).
     """
     dark = darkness(gray, config.background_px, config.smoothing_px)
-    n, labels = cv2.connectedComponents(aoi_px.astype(np.uint8), connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(aoi_px.astype(np.uint8), connectivity=8)
     mask = np.zeros(gray.shape, bool)
-    band = near = None
+    band = None
     if lines is not None and lines.any():
-        band, near = line_edges(lines, LINE_EDGE_PX), line_edges(lines, config.joint_band_px)
+        band = line_edges(lines, LINE_EDGE_PX)
     thresholds = []
     for k in range(1, n):
-        inside = labels == k
-        values = dark[inside]
+        # Within the component's bounding box: a whole 20-MP frame per component cost 0.3 s each.
+        x, y, w, h = stats[k, :4]
+        box = (slice(y, y + h), slice(x, x + w))
+        inside, box_dark = labels[box] == k, dark[box]
+        values = box_dark[inside]
         if values.max() <= values.min():
             continue
         t = float(threshold_otsu(values))
         thresholds.append(t)
-        if band is None or not band[inside].any():
-            mask |= inside & (dark > t)
+        if band is None or not band[box][inside].any():
+            mask[box] |= inside & (box_dark > t)
             continue
-        off_band = inside & ~band
-        rest = dark[off_band]
+        off_band = inside & ~band[box]
+        rest = box_dark[off_band]
         if len(rest) == 0 or rest.max() <= rest.min():
             continue
-        above_rest = off_band & (dark > float(threshold_otsu(rest)))
+        above_rest = off_band & (box_dark > float(threshold_otsu(rest)))
         # Away from the band, the band's pixels have no say: an AOI that runs along a joint and on down
         # a faint crack had the crack thresholded by the joint's Otsu (a sub-GSD crack kept 74 of 2,190 px).
-        strong = (off_band & (dark > t)) | (above_rest & ~near)
+        near = _edges_in_box(lines, box, config.joint_band_px)
+        strong = (off_band & (box_dark > t)) | (above_rest & ~near)
         candidates = strong | (above_rest & near)
         parts, part_labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
         seeded = np.zeros(parts, bool)
         seeded[part_labels[strong]] = True
         seeded[0] = False
-        mask |= seeded[part_labels]
+        mask[box] |= seeded[part_labels]
     return mask, thresholds
 
 

@@ -122,3 +122,15 @@ def test_tangents_follow_the_path():
     assert np.allclose(np.linalg.norm(tang, axis=1), 1.0)
     single = tangents(np.array([[3, 4]]), 4)
     assert np.isfinite(single).all()
+
+
+def test_thinning_component_by_component_is_the_whole_masks_thinning():
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        mask = np.zeros((200, 300), np.uint8)
+        for _ in range(15):  # crossing, touching and separate strokes of 1-5 px, some at the border
+            start, stop = rng.integers(0, 300, 2), rng.integers(0, 200, 2)
+            cv2.line(mask, (int(start[0]), int(stop[0])), (int(start[1]), int(stop[1])), 1, int(rng.integers(1, 6)))
+        mask[0, :] |= rng.integers(0, 2, 300).astype(np.uint8)
+        whole = cv2.ximgproc.thinning(mask * 255, thinningType=cv2.ximgproc.THINNING_ZHANGSUEN) > 0
+        assert (thin(mask.astype(bool)) == whole).all()
