@@ -169,6 +169,8 @@ def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: floa
         "recall_all": (sum(1 for r in rows if r["detected_ids"]) / len(rows)) if rows else 1.0,
         "precision": (1.0 - len(false_positives) / len(detections)) if detections else 1.0,
         "duplicates": sum(max(0, len(r["detected_ids"]) - 1) for r in rows),
+        # As recall: a crack narrower than a pixel is found in stretches, and may be found twice.
+        "duplicates_resolvable": sum(max(0, len(r["detected_ids"]) - 1) for r in resolvable),
         "false_positives": false_positives,
         "length_rel_err_mean": mean(length_errors),
         "width_rel_err_mean": mean(width_errors),

@@ -49,12 +49,21 @@ def test_split_crack_is_one_duplicate_and_far_detection_a_false_positive():
     found = doc(crack("d1", points[:30], 0.8), crack("d2", points[29:], 0.8), crack("C", helix(45, 55, 1.1, 1.6), 1.5),
                 crack("ghost", helix(80, 90, 2.0, 2.0), 0.4))
     result = evaluate(found, TRUTH)
-    assert result["duplicates"] == 1
+    assert result["duplicates"] == 1 and result["duplicates_resolvable"] == 1  # A: 0.8 mm at GSD 0.5 mm
     assert result["false_positives"] == ["ghost"]
     assert result["precision"] == pytest.approx(0.75)
     assert result["recall"] == 1.0
     # The two halves together have the true length: counted once, the length is right.
     assert result["cracks"][0]["length_rel_err"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_crack_below_resolution_found_twice_is_no_resolvable_duplicate():
+    points = helix(8, 13, 1.0, 1.9)
+    fine = doc(crack("A", points, 0.3), crack("C", helix(45, 55, 1.1, 1.6), 1.5))
+    found = doc(crack("d1", points[:25], 0.3), crack("d2", points[35:], 0.3), crack("C", helix(45, 55, 1.1, 1.6), 1.5))
+    result = evaluate(found, fine)
+    assert result["duplicates"] == 1 and result["duplicates_resolvable"] == 0
+    assert result["recall"] == 1.0 and not result["cracks"][0]["resolvable"]
 
 
 def test_offset_and_width_errors_are_measured():

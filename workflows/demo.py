@@ -84,8 +84,9 @@ def run_demo(workspace: Path, scene: Path | None = None, scale: float = 0.5,
         result = evaluate_files(cracks, workspace / "data" / "ground_truth.json", workspace / "evaluation.json",
                                 extra=extra)
         print("demo: accuracy against truth: " + ", ".join(
-            f"{key} {_fmt(result[key])}" for key in ("recall", "precision", "duplicates", "length_rel_err_mean",
-                                                    "width_rel_err_mean", "localization_mm_mean")))
+            f"{key} {_fmt(result[key])}" for key in ("recall", "precision", "duplicates", "duplicates_resolvable",
+                                                    "length_rel_err_mean", "width_rel_err_mean",
+                                                    "localization_mm_mean")))
         print(f"demo: mesh error median {extra['mesh_error_mm']['median']:.2f} mm, "
               f"p95 {extra['mesh_error_mm']['p95']:.2f} mm")
     report = workspace / "report" / "report.pdf"
