@@ -419,7 +419,9 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
         while 0 <= column < width and misses < window:
             known = [c for c in range(column - step * window, column, step) if c in centre][-window:]
             if len(known) >= 2:
-                slope = np.polyfit(known, [centre[c] for c in known], 1)[0]
+                # The least-squares slope, closed form (np.polyfit's SVD, per column, was a third of the cost).
+                xs = np.asarray(known, float) - np.mean(known)
+                slope = float(xs @ np.asarray([centre[c] for c in known])) / float(xs @ xs)
                 predicted = centre[known[-1]] + slope * (column - known[-1])
             else:
                 predicted = centre[known[-1]] if known else centre[first if step < 0 else last]
