@@ -3,8 +3,9 @@
 Side by side, in the same run and on the same image: the whole segmentation chain
 (CNN + refinement + skeleton + widths), and a pixel-level U-Net of about the same
 parameter count, run over the same image in 512×512 tiles (untrained: only its time is
-comparable). With ``--crackforest DIR`` it also scores the shipped chain and the Otsu
-baseline on that set (pixel F1, 2-px tolerance, counts summed over the set).
+comparable; ``bench_unet.py`` trains one and scores both). With ``--crackforest DIR`` it
+also scores the shipped chain and the Otsu baseline on that set (pixel F1, 2-px tolerance,
+counts summed over the set).
 
 usage: python tests/benchmarks/bench_seg.py [OUT.json] [--crackforest DIR] [--threads N]
 """
