@@ -218,10 +218,11 @@ def otsu_in_aoi(gray: np.ndarray, aoi_px: np.ndarray, config: RefineConfig,
             continue
         t = float(threshold_otsu(values))
         thresholds.append(t)
-        if band is None or not band[box][inside].any():
+        box_band = band[box] if band is not None else None
+        if box_band is None or not box_band[inside].any():
             mask[box] |= inside & (box_dark > t)
             continue
-        off_band = inside & ~band[box]
+        off_band = inside & ~box_band
         rest = box_dark[off_band]
         if len(rest) == 0 or rest.max() <= rest.min():
             continue
