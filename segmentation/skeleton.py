@@ -102,6 +102,57 @@ def trace(skel: np.ndarray) -> list[Segment]:
     return segments
 
 
+#: Pixels along a path over which its direction at a junction is taken.
+DIRECTION_REACH_PX = 8
+
+
+def _junction_end(seg: Segment, at_start: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(junction pixel, unit direction leaving the junction along ``seg``) for the named end of a path."""
+    pixels = seg.pixels if at_start else seg.pixels[::-1]
+    step = pixels[min(DIRECTION_REACH_PX, len(pixels) - 1)] - pixels[0]
+    return pixels[0], step / max(float(np.hypot(*step)), 1e-9)
+
+
+def straight_on_spurs(segments: list[Segment], shape: tuple[int, int]) -> set[int]:
+    """Indices of the spurs that carry a crack on where it forks at its end: kept whatever their length.
+
+    Where a single trunk meets two or more spurs (end-to-junction paths) at one junction,
+    the crack went on along one of them: the one leaving most nearly straight on from the
+    trunk. Pruned by length alone, the short true continuation of a crack whose mask broke
+    just beyond the fork goes, and a longer side hook stays (the full-size pier's P1: 9 and
+    17 px), which turns the crack's end aside and parts it from its own continuation.
+    Junction pixels that touch are one junction; at a junction of spurs only (a fork
+    left alone once its neighbours are pruned) the longest is the trunk.
+    """
+    ends: list[tuple[int, bool, np.ndarray, np.ndarray]] = []  # (segment, is spur, junction pixel, direction)
+    for k, seg in enumerate(segments):
+        if seg.start_is_end and seg.stop_is_end or len(seg.pixels) < 2:
+            continue
+        for at_start, is_end in ((True, seg.start_is_end), (False, seg.stop_is_end)):
+            if not is_end:
+                ends.append((k, seg.start_is_end != seg.stop_is_end, *_junction_end(seg, at_start)))
+    if not ends:
+        return set()
+    nodes = np.zeros(shape, np.uint8)
+    for _, _, pixel, _ in ends:
+        nodes[pixel[0], pixel[1]] = 1
+    labels = cv2.connectedComponents(nodes, connectivity=8)[1]
+    at_node: dict[int, list[tuple[int, bool, np.ndarray]]] = {}
+    for k, is_spur, pixel, direction in ends:
+        at_node.setdefault(int(labels[pixel[0], pixel[1]]), []).append((k, is_spur, direction))
+    keep = set()
+    for arms in at_node.values():
+        trunks = [a for a in arms if not a[1]]
+        spurs = [a for a in arms if a[1]]
+        if not trunks and len(spurs) >= 3:  # a lone fork: its longest path is the trunk
+            spurs.sort(key=lambda a: segments[a[0]].length_px)
+            trunks = [spurs.pop()]
+        if len(trunks) == 1 and len(spurs) >= 2:
+            incoming = -trunks[0][2]
+            keep.add(max(spurs, key=lambda a: float(a[2] @ incoming))[0])
+    return keep
+
+
 def prune_spurs(
     skel: np.ndarray, min_spur_px: float, distance: np.ndarray | None = None, iterations: int = 3
 ) -> np.ndarray:
@@ -111,13 +162,16 @@ def prune_spurs(
     half-width; ``distance`` (the mask's distance transform) lets the threshold follow
     the width: a spur shorter than 2 × the distance at its junction is dropped. Seed 000
     prunes branches below a preset length; unlike it we keep long branches (a branched
-    crack is one crack with branches in the contract).
+    crack is one crack with branches in the contract), and where a crack forks at its end
+    the straight-on spur stays (:func:`straight_on_spurs`).
     """
     skel = skel.copy()
     for _ in range(iterations):
         removed = False
-        for seg in trace(skel):
-            if seg.start_is_end == seg.stop_is_end:  # isolated paths and junction-to-junction links stay
+        segments = trace(skel)
+        keep = straight_on_spurs(segments, skel.shape)
+        for k, seg in enumerate(segments):
+            if seg.start_is_end == seg.stop_is_end or k in keep:  # isolated paths and junction-to-junction links stay
                 continue
             junction = seg.pixels[-1] if seg.start_is_end else seg.pixels[0]
             limit = max(min_spur_px, 2.0 * distance[tuple(junction)] if distance is not None else 0.0)

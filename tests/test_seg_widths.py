@@ -88,6 +88,25 @@ def test_spur_is_pruned_branch_is_kept():
     assert len(trace(skel)) == 3  # the branch splits the main crack at its junction
 
 
+def test_fork_at_a_crack_end_keeps_the_straight_on_arm():
+    # The full-size pier's P1 in one frame: the mask broke just past a fork at the crack's end,
+    # leaving a short arm straight on (towards the crack's next piece) and a longer side hook.
+    mask = np.zeros((120, 80), bool)
+    mask[40:110, 38:43] = True  # the crack, 5 px wide, ending at row 40
+    cv2.line(mask.view(np.uint8), (40, 42), (40, 33), 1, 3)  # straight on: a 3-px arm once thinned
+    cv2.line(mask.view(np.uint8), (40, 42), (26, 26), 1, 3)  # side hook: an 11-px arm
+    skel = prune_spurs(thin(mask), min_spur_px=10.0)
+    assert skel[33:37, 39:42].any()  # the straight-on arm is kept although shorter than 10 px
+    assert skel[30:34, 30:34].any()  # the hook is kept too: it is longer than a spur
+    alone = mask.copy()
+    alone[:, :36] = False  # without the hook the short arm is just the crack's end
+    assert prune_spurs(thin(alone), min_spur_px=10.0)[34:37, 38:43].any()
+    side = np.zeros((120, 80), bool)
+    side[10:110, 38:43] = True
+    cv2.line(side.view(np.uint8), (40, 60), (26, 52), 1, 3)  # a side spur mid-crack still goes
+    assert not prune_spurs(thin(side), min_spur_px=20.0)[50:58, 24:34].any()
+
+
 def test_trace_orders_pixels_and_handles_loops():
     skel = np.zeros((50, 50), bool)
     cv2.circle(skel.view(np.uint8), (25, 25), 15, 1, 1)
