@@ -124,15 +124,47 @@ class GridDataset:
         seed: int = 0,
         crop_px: int | None = None,
         epoch_size: int | None = None,
+        box_share: float | None = None,
     ) -> None:
         """``crop_px`` (training): random square crops on the cell raster — on 2 CPU cores a
         fwd+bwd pass costs ≈ 0.6 s per 336×224 patch at width 0.125, and the network is
-        memory-bound, so time goes with pixels. ``epoch_size``: draw that many samples per epoch."""
+        memory-bound, so time goes with pixels. ``epoch_size``: draw that many samples per epoch.
+        ``box_share``: that fraction of each epoch's draws comes from the box-labelled samples
+        and the rest from the mask-labelled ones, with repeats where a group is too small —
+        the quay-wall set is a tenth of the images, so plain draws let the simulator's
+        tight mask labels set what "crack cell" means on real walls too."""
         self.items = [load_sample(s) for s in samples]
+        self.sources = [s.source for s in samples]
+        self.is_box = np.array([s.boxes is not None for s in samples], bool)
         self.train = train
         self.crop_px = crop_px
         self.epoch_size = epoch_size
+        self.box_share = box_share
         self.rng = np.random.default_rng(seed)
+
+    @property
+    def draws_per_epoch(self) -> int:
+        """How many samples one training epoch yields."""
+        if self.box_share is None:
+            return min(self.epoch_size or len(self.items), len(self.items))
+        return self.epoch_size or len(self.items)
+
+    def _draw(self) -> np.ndarray:
+        """Indices of one epoch's samples (a repeat is a fresh crop and augmentation of the same image)."""
+        if self.box_share is None:
+            return self.rng.permutation(len(self.items))[: self.epoch_size]
+        n_box = round(self.draws_per_epoch * self.box_share)
+        order = []
+        for group, count in ((np.flatnonzero(self.is_box), n_box),
+                             (np.flatnonzero(~self.is_box), self.draws_per_epoch - n_box)):
+            if count and not len(group):
+                raise ValueError("box_share needs both box-labelled and mask-labelled samples")
+            # Whole passes over the group, then a partial one: each image is drawn
+            # ⌊count/len⌋ or ⌈count/len⌉ times, none left out by chance.
+            passes, rest = divmod(count, len(group)) if len(group) else (0, 0)
+            order += [self.rng.permutation(group) for _ in range(passes)]
+            order.append(self.rng.choice(group, rest, replace=False) if rest else group[:0])
+        return self.rng.permutation(np.concatenate(order))
 
     def _crop(self, gray: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cells = self.crop_px // STRIDE
@@ -149,23 +181,21 @@ class GridDataset:
 
     def batches(self, batch_size: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """(images b×1×H×W, labels b×1×H/16×W/16); shuffled and augmented when training."""
-        order = self.rng.permutation(len(self.items)) if self.train else np.arange(len(self.items))
-        if self.train and self.epoch_size:
-            order = order[: self.epoch_size]
-        pairs_of = {int(i): self.items[i] for i in order}
+        order = self._draw() if self.train else np.arange(len(self.items))
+        pairs = [self.items[i] for i in order]
         if self.train and self.crop_px:
-            pairs_of = {i: self._crop(*p) for i, p in pairs_of.items()}
+            pairs = [self._crop(*p) for p in pairs]
         by_shape: dict[tuple[int, int], list[int]] = {}
-        for i, (g, _) in pairs_of.items():
-            by_shape.setdefault(g.shape, []).append(i)
+        for k, (g, _) in enumerate(pairs):
+            by_shape.setdefault(g.shape, []).append(k)
         chunks = [idx[k : k + batch_size] for idx in by_shape.values() for k in range(0, len(idx), batch_size)]
         if self.train:
             self.rng.shuffle(chunks)
         for chunk in chunks:
-            pairs = [pairs_of[i] for i in chunk]
+            batch = [pairs[k] for k in chunk]
             if self.train:
-                pairs = [augment(g, lab, self.rng) for g, lab in pairs]
+                batch = [augment(g, lab, self.rng) for g, lab in batch]
             yield (
-                torch.from_numpy(np.stack([g for g, _ in pairs]))[:, None],
-                torch.from_numpy(np.stack([lab for _, lab in pairs]))[:, None],
+                torch.from_numpy(np.stack([g for g, _ in batch]))[:, None],
+                torch.from_numpy(np.stack([lab for _, lab in batch]))[:, None],
             )

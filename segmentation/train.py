@@ -56,6 +56,8 @@ class TrainConfig:
     """Random training crops of this side (multiple of 16); None trains on whole images."""
     epoch_size: int | None = None
     """Training samples drawn per epoch; None = all."""
+    box_share: float | None = None
+    """Fraction of each epoch's draws taken from the box-labelled (quay-wall) samples; None = plain draws."""
     lr: float = 1e-4
     warmup_epochs: int = 5
     final_lr_fraction: float = 1e-5
@@ -113,15 +115,28 @@ def make_ema(model: GridNet, config: TrainConfig) -> AveragedModel:
 
 
 @torch.inference_mode()
-def evaluate(model: torch.nn.Module, data: GridDataset, device: torch.device) -> dict[str, float]:
-    """Grid AP and Dice (threshold 0.5) over every cell of a dataset."""
+def evaluate(model: torch.nn.Module, sets: dict[str, GridDataset], device: torch.device) -> dict:
+    """Grid AP and Dice (threshold 0.5) over every cell of the validation sets pooled, and AP per source.
+
+    The pooled AP picks the checkpoint; the per-source APs show what a mixed run trades
+    (the quay-wall images are a tenth of the cells).
+    """
     model.eval()
-    scores, labels = [], []
-    for x, y in data.batches(16):
-        scores.append(torch.sigmoid(model.logits(x.to(device))).cpu().numpy().ravel())
-        labels.append(y.numpy().ravel() > 0.5)
-    s, y = np.concatenate(scores), np.concatenate(labels)
-    return {"ap": average_precision(s, y), "dice": dice(s >= 0.5, y)}
+    scores: dict[str, np.ndarray] = {}
+    labels: dict[str, np.ndarray] = {}
+    for source, data in sets.items():
+        parts = [
+            (torch.sigmoid(model.logits(x.to(device))).cpu().numpy().ravel(), y.numpy().ravel() > 0.5)
+            for x, y in data.batches(16)
+        ]
+        scores[source] = np.concatenate([p for p, _ in parts])
+        labels[source] = np.concatenate([t for _, t in parts])
+    s, y = np.concatenate(list(scores.values())), np.concatenate(list(labels.values()))
+    return {
+        "ap": average_precision(s, y),
+        "dice": dice(s >= 0.5, y),
+        "ap_by_source": {k: average_precision(scores[k], labels[k]) for k in sorted(sets)},
+    }
 
 
 def train(config: TrainConfig, resume: bool = True) -> Path:
@@ -139,8 +154,11 @@ def train(config: TrainConfig, resume: bool = True) -> Path:
         raise ValueError("no training samples: give yolo_roots and/or mask_roots")
     sets = split(samples, seed=config.seed)
     write_json_atomic(out / "split.json", {k: [str(s.image) for s in v] for k, v in sets.items()})
-    train_set = GridDataset(sets["train"], True, config.seed, config.crop_px, config.epoch_size)
-    val_set = GridDataset(sets["val"], train=False)
+    train_set = GridDataset(sets["train"], True, config.seed, config.crop_px, config.epoch_size, config.box_share)
+    val_sets = {
+        source: GridDataset([v for v in sets["val"] if v.source == source], train=False)
+        for source in sorted({v.source for v in sets["val"]})
+    }
     input_px = native_input_px(DEFAULT_PATCH_PX) if config.native else GridNetConfig().input_px
     model = GridNet(GridNetConfig(width=config.width, input_px=input_px))
     if config.init_weights:
@@ -156,7 +174,7 @@ def train(config: TrainConfig, resume: bool = True) -> Path:
         ema.load_state_dict(state["ema"])
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, best_ap, history = state["epoch"], state["best_ap"], state["history"]
-    steps_per_epoch = max(1, math.ceil(min(len(train_set), config.epoch_size or len(train_set)) / config.batch_size))
+    steps_per_epoch = max(1, math.ceil(train_set.draws_per_epoch / config.batch_size))
     started = time.monotonic()
     for epoch in range(start_epoch, config.epochs):
         model.train()
@@ -170,13 +188,14 @@ def train(config: TrainConfig, resume: bool = True) -> Path:
             optimizer.step()
             ema.update_parameters(model)
             losses.append(loss.item())
-        val = evaluate(ema.module, val_set, device)
+        val = evaluate(ema.module, val_sets, device)
         history.append(
             {
                 "epoch": epoch + 1,
                 "loss": float(np.mean(losses)),
                 "val_ap": val["ap"],
                 "val_dice": val["dice"],
+                "val_ap_by_source": val["ap_by_source"],
                 "lr": optimizer.param_groups[0]["lr"],
                 "elapsed_s": time.monotonic() - started,
             }
@@ -219,7 +238,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("-o", "--out", type=Path, required=True)
     ap.add_argument("--quaywall", "--yolo", dest="yolo", type=Path, nargs="*", default=[])
     ap.add_argument("--masks", type=Path, nargs="*", default=[])
-    for name in ("width", "lr", "ema_decay", "ema_tau", "max_minutes"):
+    for name in ("width", "lr", "ema_decay", "ema_tau", "max_minutes", "box_share"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=None)
     for name in ("epochs", "batch_size", "crop_px", "epoch_size", "warmup_epochs", "seed", "threads"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=None)

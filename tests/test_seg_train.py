@@ -101,6 +101,32 @@ def test_crops_stay_on_the_cell_raster(tmp_path):
     assert full == {(4, 4)}
 
 
+def make_box_root(root: Path, n: int = 3, size: int = 64) -> Path:
+    for d in ("images", "labels"):
+        (root / d).mkdir(parents=True)
+    for i in range(n):
+        cv2.imwrite(str(root / "images" / f"b{i}.jpg"), np.full((size, size), 90 + i, np.uint8))
+        (root / "labels" / f"b{i}.txt").write_text("0 0.5 0.5 0.5 0.5\n")
+    return root
+
+
+def test_box_share_sets_the_mix_of_each_epoch(tmp_path):
+    boxes = yolo_samples(make_box_root(tmp_path / "q", n=3))
+    masks = mask_samples(make_mask_root(tmp_path / "m", n=12))
+    data = GridDataset(boxes + masks, train=True, seed=0, epoch_size=20, box_share=0.5)
+    assert data.draws_per_epoch == 20
+    for _ in range(3):
+        drawn = data._draw()
+        assert len(drawn) == 20 and data.is_box[drawn].sum() == 10  # 3 box images repeated to fill half
+        assert set(np.bincount(drawn[data.is_box[drawn]])) <= {3, 4}  # whole passes, none left out
+        assert len(set(drawn[~data.is_box[drawn]])) == 10  # 12 mask images: no repeats needed
+    assert sum(len(x) for x, _ in data.batches(4)) == 20  # repeats are yielded, not folded
+    plain = GridDataset(boxes + masks, train=True, seed=0, epoch_size=20)
+    assert plain.draws_per_epoch == 15 and sorted(plain._draw()) == list(range(15))
+    with pytest.raises(ValueError, match="both"):
+        GridDataset(masks, train=True, seed=0, box_share=0.5)._draw()
+
+
 def test_tiny_training_run_resumes(tmp_path):
     root = make_mask_root(tmp_path / "m")
     config = TrainConfig(
