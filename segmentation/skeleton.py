@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 _FOUR = ((-1, 0), (1, 0), (0, -1), (0, 1))
 _DIAG = ((-1, -1), (-1, 1), (1, -1), (1, 1))
@@ -113,7 +116,7 @@ def _junction_end(seg: Segment, at_start: bool) -> tuple[np.ndarray, np.ndarray]
     return pixels[0], step / max(float(np.hypot(*step)), 1e-9)
 
 
-def straight_on_spurs(segments: list[Segment], shape: tuple[int, int]) -> set[int]:
+def straight_on_spurs(segments: list[Segment]) -> set[int]:
     """Indices of the spurs that carry a crack on where it forks at its end: kept whatever their length.
 
     Where a single trunk meets two or more spurs (end-to-junction paths) at one junction,
@@ -133,13 +136,13 @@ def straight_on_spurs(segments: list[Segment], shape: tuple[int, int]) -> set[in
                 ends.append((k, seg.start_is_end != seg.stop_is_end, *_junction_end(seg, at_start)))
     if not ends:
         return set()
-    nodes = np.zeros(shape, np.uint8)
-    for _, _, pixel, _ in ends:
-        nodes[pixel[0], pixel[1]] = 1
-    labels = cv2.connectedComponents(nodes, connectivity=8)[1]
+    pixels = np.array([pixel for _, _, pixel, _ in ends], float)
+    touching = cKDTree(pixels).query_pairs(1.5, output_type="ndarray")  # 8-neighbours (or the same pixel)
+    graph = coo_matrix((np.ones(len(touching)), (touching[:, 0], touching[:, 1])), shape=(len(ends),) * 2)
+    node_of = connected_components(graph, directed=False)[1]
     at_node: dict[int, list[tuple[int, bool, np.ndarray]]] = {}
-    for k, is_spur, pixel, direction in ends:
-        at_node.setdefault(int(labels[pixel[0], pixel[1]]), []).append((k, is_spur, direction))
+    for (k, is_spur, _, direction), node in zip(ends, node_of, strict=True):
+        at_node.setdefault(int(node), []).append((k, is_spur, direction))
     keep = set()
     for arms in at_node.values():
         trunks = [a for a in arms if not a[1]]
@@ -169,7 +172,7 @@ def prune_spurs(
     for _ in range(iterations):
         removed = False
         segments = trace(skel)
-        keep = straight_on_spurs(segments, skel.shape)
+        keep = straight_on_spurs(segments)
         for k, seg in enumerate(segments):
             if seg.start_is_end == seg.stop_is_end or k in keep:  # isolated paths and junction-to-junction links stay
                 continue
