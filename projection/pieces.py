@@ -11,7 +11,7 @@ that no earlier image has already placed: a crack seen by four images is counted
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -46,6 +46,9 @@ class ImageProjection:
     """Points dropped because an earlier image had already placed them."""
     rejected: int = 0
     """Segments the ``reject`` test marked as joints or formwork lines."""
+    sighted: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """(n, 3) every crack point the image placed or saw again (its duplicates included, its joints not):
+    which cracks an image found, though the incremental projection keeps only what is new."""
 
 
 def _pair_widths_mm(view: PosedCamera, caster: MeshCaster, pairs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -118,6 +121,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
     ``oblique`` drops hits the view sees too obliquely (beyond the mesh's own grazing flag).
     """
     pieces: list[Piece] = []
+    sighted: list[np.ndarray] = []
     rays = hits_total = duplicates = rejected = 0
     for segment in features.get("segments", []):
         skeleton = np.asarray(segment["skeleton_px"], dtype=float).reshape(-1, 2)
@@ -139,25 +143,31 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
         nearest = cKDTree(pair_px).query(skeleton[keep])[1]
         widths = pair_mm[nearest]
         measured = np.linalg.norm(pair_px[nearest] - skeleton[keep], axis=1) < 0.5
+        if not joint:
+            sighted.append(points)
         if placed is not None:
             fresh = ~placed.near(points, duplicate_tolerance_m)
             duplicates += int((~fresh).sum())
             points, widths, measured = points[fresh], widths[fresh], measured[fresh]
         if len(points):
             pieces.append(Piece(features["image"], int(segment["id"]), points, widths, measured, joint))
-    return ImageProjection(pieces, rays, hits_total, duplicates, rejected)
+    return ImageProjection(pieces, rays, hits_total, duplicates, rejected,
+                           np.concatenate(sighted) if sighted else np.zeros((0, 3)))
 
 
 def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dict], caster: MeshCaster,
                           duplicate_tolerance_m: float, incremental: bool = True, progress=None,
                           reject: Callable[[np.ndarray], bool] | None = None,
-                          oblique: Oblique | None = None) -> tuple[list[Piece], dict[str, int]]:
-    """Project every image's features in flight order (sorted names); return the pieces and counts.
+                          oblique: Oblique | None = None
+                          ) -> tuple[list[Piece], dict[str, int], dict[str, np.ndarray]]:
+    """Project every image's features in flight order (sorted names); return the pieces, counts and sightings.
 
     With ``incremental`` False every point of every image is kept (the full projection the
-    benchmark compares against; its duplicates are left to the 3D merge).
+    benchmark compares against; its duplicates are left to the 3D merge). The sightings are
+    each image's :attr:`ImageProjection.sighted` points.
     """
     pieces: list[Piece] = []
+    sightings: dict[str, np.ndarray] = {}
     counts = {"rays": 0, "hits": 0, "duplicates": 0, "images": 0, "rejected_segments": 0}
     placed = PlacedPoints() if incremental else None
     for name in sorted(features):
@@ -166,6 +176,7 @@ def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dic
         result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject,
                                   oblique)
         pieces += result.pieces
+        sightings[name] = result.sighted
         if placed is not None:
             for piece in result.pieces:
                 placed.add(piece.points)
@@ -176,4 +187,31 @@ def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dic
         counts["images"] += 1
         if progress is not None:
             progress(name)
-    return pieces, counts
+    return pieces, counts, sightings
+
+
+#: An image found a crack when at least this many of its sighted points (one per skeleton pixel, about one
+#: GSD apart) lie within the duplicate tolerance of the crack: some 10 GSD of it. A crack crossing
+#: another at a right angle passes about 2 × 3 of its points that near the other.
+FOUND_MIN_POINTS = 10
+
+
+def finders(cracks_points: list[np.ndarray], sightings: dict[str, np.ndarray], radius_m: float,
+            min_points: int = FOUND_MIN_POINTS) -> list[list[str]]:
+    """For each crack (its points, (n, 3)), the images with ``min_points`` sighted points within ``radius_m``.
+
+    The incremental projection keeps only the points no earlier image placed, so the images whose
+    pieces make up a crack are a few of those that found it; confidence counts all of them.
+    """
+    names = [name for name, points in sightings.items() if len(points)]
+    if not names:
+        return [[] for _ in cracks_points]
+    owner = np.repeat(np.arange(len(names)), [len(sightings[name]) for name in names])
+    tree = cKDTree(np.concatenate([sightings[name] for name in names]))
+    found = []
+    for points in cracks_points:
+        near = tree.query_ball_point(np.asarray(points).reshape(-1, 3), r=radius_m)
+        hits = np.unique(np.concatenate([np.asarray(ix, np.int64) for ix in near])) if len(near) else []
+        counts = np.bincount(owner[hits], minlength=len(names))
+        found.append([names[k] for k in np.flatnonzero(counts >= min_points)])
+    return found

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ from projection.design import along_box_edge, oblique
 from projection.joints import JointFilter, is_joint
 from projection.measure import crack_record
 from projection.merge import CollinearRule, merge_pieces
-from projection.pieces import project_incrementally
+from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,18 @@ class ProjectionOptions(BaseModel):
     demo's one false crack was a 20 mm long pore 3.1 mm wide, 6.5; the unseen tower's at full size a
     21 mm chain of pores, 10.2). Over the seven evaluated runs every true crack above 15 measured 23 or
     more; below it lay only single-image crumbs, 13-21 mm, of the pier's cracks thinner than a pixel."""
+    unconfirmed_width_gsd: float = Field(3.0, ge=0)
+    """A crack at least this many GSD wide (median) is resolved in every image that sees it: when no more
+    than ``unconfirmed_share`` of the images that see it found it (its ``confidence``), the views do not
+    confirm it and it is dropped (0 turns the test off). Cracks thinner than a pixel are found in
+    stretches, image by image, so a low share alone says nothing; wide and unconfirmed were grain blobs
+    beside a crack thinner than a pixel, stain rims, and a stretch of formwork line one view of twelve
+    marked. Over 38 projections of the simulated scenes (146 crack records, 16 false; segmentations of
+    six weights and refinements) this dropped 8 false cracks and no true one: the widest true crack found
+    in at most a third of its views measured 2.0 GSD. At a share of one half a true 969 mm crack 3.25 GSD
+    wide, found in half its views, would go."""
+    unconfirmed_share: float = Field(1.0 / 3.0, ge=0, le=1)
+    """... see ``unconfirmed_width_gsd``."""
     joint_min_length_gsd: float = Field(100.0, gt=0)
     """A straight level or plumb line at least this long ..."""
     joint_max_rms_gsd: float = Field(1.0, ge=0)
@@ -152,12 +165,20 @@ def _gsd_mm(views: dict[str, PosedCamera], caster: MeshCaster) -> float:
     return float(np.median(values))
 
 
-def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, points: np.ndarray) -> list[str]:
-    """Images in whose frame most of the crack's points are visible (occlusion checked on the mesh)."""
+def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, points: np.ndarray, gsd_m: float) -> list[str]:
+    """Images whose frame holds, visible on the mesh, half the crack's polyline or ``FOUND_MIN_POINTS`` GSD of it.
+
+    The same stretch as an image must find to count as having found the crack (``finders``), so that
+    ``confidence`` compares like with like: a long crack crossing many frames counts each of them.
+    """
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    enough = min(0.5 * float(steps.sum()), FOUND_MIN_POINTS * gsd_m)
     seen = []
     for name, view in views.items():
         _, inside = view.in_frame(points)
-        if inside.mean() >= 0.5 and caster.visible_from(view, points[inside]).mean() >= 0.5:
+        visible = inside.copy()
+        visible[inside] = caster.visible_from(view, points[inside]) if inside.any() else []
+        if float(steps[visible[:-1] & visible[1:]].sum()) >= enough > 0:
             seen.append(name)
     return seen
 
@@ -182,9 +203,9 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
         reject = (lambda points: is_joint(points, structure, limits)) if options.joint_filter else None
         too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
                        if structure is not None else None)
-        pieces, counts = project_incrementally(views, features, caster, options.duplicate_tolerance_gsd * gsd_m,
-                                               options.incremental, progress=lambda _: bar.update(), reject=reject,
-                                               oblique=too_oblique)
+        pieces, counts, sightings = project_incrementally(
+            views, features, caster, options.duplicate_tolerance_gsd * gsd_m, options.incremental,
+            progress=lambda _: bar.update(), reject=reject, oblique=too_oblique)
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
@@ -202,15 +223,20 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     rejected |= {id(m) for m in short}
     kept = [m for m in merged if id(m) not in rejected]
     timings["merge"] = time.perf_counter() - merge_begin
-    measured = [crack_record("", crack, structure, gsd_mm, _seen_in(views, caster, crack.main))
-                for crack in sorted(kept, key=lambda m: -m.length_m)]
+    kept = sorted(kept, key=lambda m: -m.length_m)
+    found_by = finders([np.concatenate([m.main, *(b for b, _ in m.branches)]) for m in kept], sightings,
+                       options.duplicate_tolerance_gsd * gsd_m)
+    measured = [crack_record("", replace(crack, images=sorted({*crack.images, *found})), structure, gsd_mm,
+                             _seen_in(views, caster, crack.main, gsd_m))
+                for crack, found in zip(kept, found_by, strict=True)]
     records = [record for record in measured
                if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
-    for number, record in enumerate(records, start=1):
+    confirmed = [record for record in records if not _unconfirmed(record, gsd_mm, options)]
+    for number, record in enumerate(confirmed, start=1):
         record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
     document: dict[str, Any] = {"schema": CRACKS_SCHEMA, "frame": "ENU", "gsd_mm": round(gsd_mm, 5),
-                                "cracks": records}
+                                "cracks": confirmed}
     if origin:
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,
@@ -221,10 +247,19 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "edge_lines_rejected": len(edges),
              "dropped_short": len(short),
              "dropped_stubby": len(measured) - len(records),
-             "cracks": len(records), "gsd_mm": gsd_mm,
+             "dropped_unconfirmed": len(records) - len(confirmed),
+             "cracks": len(confirmed), "gsd_mm": gsd_mm,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / "cracks.json", document), write_json_atomic(out_dir / "stats.json", stats)]
+
+
+def _unconfirmed(record: dict, gsd_mm: float, options: ProjectionOptions) -> bool:
+    """A crack wide enough to be seen in every view that the views do not confirm (``unconfirmed_width_gsd``)."""
+    if not options.unconfirmed_width_gsd or record["median_width_mm"] < options.unconfirmed_width_gsd * gsd_mm:
+        return False
+    found = len(record["images"])
+    return found <= options.unconfirmed_share * max(len(record["seen_in"]), found, 1) + 1e-9
 
 
 def mesh_file(mesh_dir: Path) -> Path:

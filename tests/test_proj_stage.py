@@ -9,6 +9,7 @@ measurement, against known lengths and widths.
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -162,3 +163,36 @@ def test_a_pore_is_not_a_crack(mission, tmp_path):
     assert len(found[10.0][0]) == len(truth["cracks"]) and found[10.0][1]["dropped_stubby"] == 1
     assert [c["id"] for c in found[10.0][0]] == [f"C{k:03d}" for k in range(1, len(truth["cracks"]) + 1)]
     assert evaluate({"cracks": found[10.0][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
+
+
+def test_a_wide_crack_only_one_view_found_is_dropped(mission, tmp_path):
+    """A 10 mm wide dark line, 280 mm at 45 degrees, in one image's features only, though several images see it."""
+    data, truth, features, _ = mission
+    step = np.linspace(-1.0, 1.0, 64)
+    azimuth = np.radians(30.0) + step * 0.1 / 1.75  # 45 degrees up the wall: no joint or formwork line
+    line = np.stack([1.75 * np.sin(azimuth), 1.75 * np.cos(azimuth), 1.3 + 0.1 * step], axis=1)
+    blob = {"id": "blob", "polyline_m": line.tolist(), "widths_mm": [10.0] * 64}
+    everywhere = tmp_path / "everywhere"
+    everywhere.mkdir()
+    write_true_features(data, {"cracks": [*truth["cracks"], blob]}, everywhere)
+    def skeleton_px(path: Path) -> int:
+        return sum(len(segment["skeleton_px"]) for segment in json.loads(path.read_text())["segments"])
+
+    grown = {p: skeleton_px(p) - skeleton_px(features / p.name) for p in sorted(everywhere.iterdir())}
+    grown = {p: added for p, added in grown.items() if added > 0}
+    assert len(grown) >= 3  # the line lies where several views see it
+    best = max(grown, key=grown.get)  # the view that holds most of it
+    one_view = tmp_path / "one_view"
+    shutil.copytree(features, one_view)
+    shutil.copy(best, one_view / best.name)
+    found = {}
+    for name, folder, width_gsd in (("one", one_view, 3.0), ("one_off", one_view, 0.0), ("all", everywhere, 3.0)):
+        written = project_cracks(data / "truth", data / "truth" / "structure.ply", folder, tmp_path / name,
+                                 options=ProjectionOptions(min_length_mm=5, unconfirmed_width_gsd=width_gsd))
+        found[name] = json.loads(written[0].read_text())["cracks"], json.loads(written[1].read_text())
+    gsd_mm = found["one"][1]["gsd_mm"]
+    assert 3.0 * gsd_mm <= 10.0  # the line is "resolved" at this GSD
+    assert len(found["one_off"][0]) == len(truth["cracks"]) + 1  # without the rule it is reported
+    assert len(found["one"][0]) == len(truth["cracks"]) and found["one"][1]["dropped_unconfirmed"] == 1
+    assert evaluate({"cracks": found["one"][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
+    assert len(found["all"][0]) == len(truth["cracks"]) + 1  # seen wherever it is visible: a crack
