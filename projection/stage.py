@@ -84,7 +84,7 @@ class ProjectionOptions(BaseModel):
     than ``unconfirmed_share`` of the images that see it found it (its ``confidence``), the views do not
     confirm it and it is dropped (0 turns the test off). Cracks thinner than a pixel are found in
     stretches, image by image, so a low share alone says nothing; wide and unconfirmed were grain blobs
-    beside a crack thinner than a pixel, stain rims, and a stretch of formwork line one view of twelve
+    beside a crack thinner than a pixel, stain rims, and a stretch of formwork line one view of thirteen
     marked. Over 38 projections of the simulated scenes (146 crack records, 16 false; segmentations of
     six weights and refinements) this dropped 8 false cracks and no true one: the widest true crack found
     in at most a third of its views measured 2.0 GSD. At a share of one half a true 969 mm crack 3.25 GSD
