@@ -134,7 +134,6 @@ class GridDataset:
         the quay-wall set is a tenth of the images, so plain draws let the simulator's
         tight mask labels set what "crack cell" means on real walls too."""
         self.items = [load_sample(s) for s in samples]
-        self.sources = [s.source for s in samples]
         self.is_box = np.array([s.boxes is not None for s in samples], bool)
         self.train = train
         self.crop_px = crop_px
