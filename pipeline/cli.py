@@ -118,7 +118,7 @@ def cmd_segment(args: argparse.Namespace) -> int:
     from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
 
     config = SegmentConfig(mode=args.mode, weights=Path(args.weights) if args.weights else DEFAULT_WEIGHTS,
-                           overwrite=args.overwrite)
+                           overwrite=args.overwrite, flip_average=args.flip_average)
     if args.workspace:
         from pipeline.chain import run_job
         from pipeline.job import load_job
@@ -261,6 +261,8 @@ def _segment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["cnn", "otsu"], default="cnn", help="cnn (default) or the Otsu baseline")
     p.add_argument("--weights", help="checkpoint to use (default: the shipped CPU model)")
     p.add_argument("--overwrite", action="store_true", help="recompute images whose outputs exist")
+    p.add_argument("--flip-average", action="store_true",
+                   help="average the CNN's grid over the image and its flips (4x the network's time)")
 
 
 def _evaluate_seg_args(p: argparse.ArgumentParser) -> None:

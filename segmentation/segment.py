@@ -51,6 +51,8 @@ class SegmentConfig:
     patch_px: tuple[int, int] = DEFAULT_PATCH_PX
     batch_size: int = 8
     device: str = "auto"
+    flip_average: bool = False
+    """Average the grid over the image and its three flips (``tiling.predict_grid``): 4× the network's time."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     widths: WidthConfig = field(default_factory=WidthConfig)
     min_spur_px: float = 10.0
@@ -147,7 +149,7 @@ def segment_image(
         probs = geometry.labels_from_mask(mask).astype(np.float32)
         stats = {"otsu_thresholds": thresholds, "crack_px": int(mask.sum())}
     else:
-        probs, geometry = predict_grid(model, gray, config.patch_px, config.batch_size, device)
+        probs, geometry = predict_grid(model, gray, config.patch_px, config.batch_size, device, config.flip_average)
         mask, stats = refine(gray, probs, geometry, config.refine)
     segments = skeleton_segments(mask, config.min_spur_px, config.border_px)
     pairs = width_pairs(gray, mask, segments, config.widths)

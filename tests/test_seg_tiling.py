@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import torch
 
-from segmentation.model import GridNet, GridNetConfig
+from segmentation.model import GridNet, GridNetConfig, load_checkpoint
+from segmentation.segment import DEFAULT_WEIGHTS
 from segmentation.tiling import GridGeometry, image_grid, predict_grid, tile_origins
 
 
@@ -35,6 +36,21 @@ def test_stitched_grid_equals_patch_by_patch_inference():
     with torch.inference_mode():
         expected = model(torch.from_numpy(patch)[None, None])[0, 0].numpy()
     assert np.allclose(probs[14:, 21:], expected, atol=1e-5)
+
+
+def test_flip_average_is_the_mean_over_the_flipped_images():
+    model = load_checkpoint(DEFAULT_WEIGHTS)[0].float().eval()
+    rng = np.random.default_rng(1)
+    gray = rng.random((454, 682), dtype=np.float32)  # whole patches: no padding to flip with it
+    plain = predict_grid(model, gray)[0]
+    flips = [predict_grid(model, np.ascontiguousarray(gray[:, ::-1]))[0][:, ::-1],
+             predict_grid(model, np.ascontiguousarray(gray[::-1]))[0][::-1],
+             predict_grid(model, np.ascontiguousarray(gray[::-1, ::-1]))[0][::-1, ::-1]]
+    averaged = predict_grid(model, gray, flip_average=True)[0]
+    assert np.allclose(averaged, np.mean([plain, *flips], axis=0), atol=1e-5)
+    assert not np.allclose(averaged, plain, atol=1e-3)  # the network is not symmetric
+    small = rng.random((256, 256), dtype=np.float32)  # padded: the flips keep the cells in place
+    assert predict_grid(model, small, flip_average=True)[0].shape == predict_grid(model, small)[0].shape
 
 
 def test_one_pixel_wide_image():

@@ -137,8 +137,10 @@ def main() -> None:
     ap.add_argument("--sim-width-scale", type=float, default=1.0, help="multiply every crack width of the scene")
     ap.add_argument("--sim-only", action="store_true", help="only the --sim/--sim-mission rows")
     ap.add_argument("--weights", type=Path, default=None, help="grid CNN weights (default: the shipped ones)")
+    ap.add_argument("--flip-average", action="store_true", help="average the grid over the image's flips")
     args = ap.parse_args()
-    base = SegmentConfig(progress=False, **({"weights": args.weights} if args.weights else {}))
+    base = SegmentConfig(progress=False, flip_average=args.flip_average,
+                         **({"weights": args.weights} if args.weights else {}))
     result = {}
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
