@@ -156,13 +156,16 @@ class GridDataset:
         order = []
         for group, count in ((np.flatnonzero(self.is_box), n_box),
                              (np.flatnonzero(~self.is_box), self.draws_per_epoch - n_box)):
-            if count and not len(group):
+            if not count:
+                continue
+            if not len(group):
                 raise ValueError("box_share needs both box-labelled and mask-labelled samples")
             # Whole passes over the group, then a partial one: each image is drawn
             # ⌊count/len⌋ or ⌈count/len⌉ times, none left out by chance.
-            passes, rest = divmod(count, len(group)) if len(group) else (0, 0)
+            passes, rest = divmod(count, len(group))
             order += [self.rng.permutation(group) for _ in range(passes)]
-            order.append(self.rng.choice(group, rest, replace=False) if rest else group[:0])
+            if rest:
+                order.append(self.rng.choice(group, rest, replace=False))
         return self.rng.permutation(np.concatenate(order))
 
     def _crop(self, gray: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
