@@ -31,7 +31,7 @@ class SegmentationOptions(BaseModel):
     batch_size: int = Field(8, ge=1)
     flip_average: bool = False
     """Average the CNN's grid over the image and its three flips: four times the network's time for a
-    steadier confidence (the quay-wall test tiles: grid AP 0.780 → 0.81)."""
+    steadier confidence (the quay-wall test tiles: grid AP 0.780 → 0.805)."""
     grid_threshold: float = Field(0.5, gt=0, lt=1)
     """Cell confidence that starts a region of interest (seed 002: 0.5)."""
     images_per_task: int = Field(16, ge=1)

@@ -145,8 +145,8 @@ def predict_grid(
     ``gray`` is float32 (H, W) in [0, 1]. Returns (probabilities rows×cols, geometry);
     cells that lie wholly in the padding are cropped off. ``flip_average`` also runs the
     padded image flipped left-right, up-down and both, and averages the four grids: four
-    times the network's time for a steadier confidence (quay-wall grid AP 0.780 → 0.81 with
-    the stage-4 weights). The padded image is whole patches, so a flip maps cells onto cells
+    times the network's time for a steadier confidence (quay-wall test grid AP 0.780 → 0.805
+    with the stage-4 weights). The padded image is whole patches, so a flip maps cells onto cells
     exactly.
     """
     if gray.ndim != 2 or gray.size == 0:
