@@ -29,6 +29,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from pipeline.stats import mad_sigma
 from projection.pieces import Piece
 
 GAP_CONE_DEG = 30.0
@@ -50,7 +51,7 @@ class MergedCrack:
     images: list[str] = field(default_factory=list)
     pieces: list[tuple[str, int]] = field(default_factory=list)
     width_spread_mm: float = 0.0
-    """Robust spread (1.4826 MAD) of the point widths about the polyline's widths."""
+    """Robust spread (``mad_sigma``) of the point widths about the polyline's widths."""
     bridges: list[int] = field(default_factory=list)
     """Segments ``(k, k + 1)`` of ``main`` that bridge a gap no image saw a crack in."""
 
@@ -341,7 +342,7 @@ def merge_pieces(pieces: list[Piece], spacing_m: float, link_m: float, min_branc
         near = cKDTree(points)
         main_line, main_widths = _polyline(main, nodes, node_widths, near, widths, spacing_m)
         node_of_point = cKDTree(nodes).query(points)[1]
-        spread = 1.4826 * float(np.median(np.abs(widths - node_widths[node_of_point])))
+        spread = mad_sigma(widths - node_widths[node_of_point])
         cracks.append(MergedCrack(main=main_line, main_widths_mm=main_widths,
                                   branches=[_polyline(b, nodes, node_widths, near, widths, spacing_m)
                                             for b in branches],

@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
 from flightplan.structures import box_frame_xy, radius_at
+from pipeline.stats import mad_sigma
 from reconstruction.similarity import Similarity
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
@@ -180,12 +181,12 @@ def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: fl
     # alignment's own spread, at least 2 cm (FINDINGS.md: a few centimetres off the design surface; a
     # short or noisy flight leaves more, and a fixed cut would then keep no point at all).
     start_distance = np.abs(_surface_distance(spec, points, faces))
-    params, point_sigma = start, max(0.02, 1.4826 * float(np.median(start_distance[seen])))
+    params, point_sigma = start, max(0.02, mad_sigma(start_distance[seen]))
     keep = seen & (start_distance < 4.0 * point_sigma)
     for _ in range(4):
         params = _solve(spec, points[keep], _subset(faces, keep), pivot, params, fits_yaw, prior_sigma, point_sigma)
         distance = _surface_distance(spec, _correction(params, pivot, fits_yaw).apply(points), faces)
-        point_sigma = max(1.4826 * float(np.median(np.abs(distance[keep]))), 1e-5)
+        point_sigma = max(mad_sigma(distance[keep]), 1e-5)
         selected = seen & (np.abs(distance) < 4.0 * point_sigma)
         if selected.sum() < MIN_FIT_POINTS:
             break

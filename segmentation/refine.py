@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 from skimage.filters import threshold_otsu
 
+from pipeline.stats import mad_sigma
 from segmentation.tiling import GridGeometry
 from segmentation.valley import drop_steps
 
@@ -368,7 +369,7 @@ def line_evidence(gray: np.ndarray, axis: int, length_px: int) -> np.ndarray:
         averaged = along if averaged is None else np.maximum(averaged, along)
     averaged = cv2.resize(averaged, (ridge.shape[1], ridge.shape[0]), interpolation=cv2.INTER_LINEAR)
     median = float(np.median(averaged))
-    spread = 1.4826 * float(np.median(np.abs(averaged - median)))
+    spread = mad_sigma(averaged - median)
     z = (averaged - median) / max(spread, 1e-9)
     return z if axis == 1 else z.T
 

@@ -14,6 +14,8 @@ import math
 import numpy as np
 import open3d as o3d
 
+from pipeline.stats import mad_sigma
+
 
 def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float, scale: float = 1.1, lowest: int = 7,
                highest: int = 11) -> int:
@@ -42,5 +44,5 @@ def density_threshold(densities: np.ndarray, robust_sigmas: float = 4.0) -> floa
     densities were 6.7-8.7 (FINDINGS.md).
     """
     median = float(np.median(densities))
-    sigma = 1.4826 * float(np.median(np.abs(densities - median)))
+    sigma = mad_sigma(densities - median)
     return median - robust_sigmas * sigma
