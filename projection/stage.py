@@ -165,20 +165,26 @@ def _gsd_mm(views: dict[str, PosedCamera], caster: MeshCaster) -> float:
     return float(np.median(values))
 
 
-def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, points: np.ndarray, gsd_m: float) -> list[str]:
-    """Images whose frame holds, visible on the mesh, half the crack's polyline or ``FOUND_MIN_POINTS`` GSD of it.
+def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, polylines: list[np.ndarray],
+             gsd_m: float) -> list[str]:
+    """Images whose frame holds, visible on the mesh, half the crack (main polyline and branches together)
+    or ``FOUND_MIN_POINTS`` GSD of it.
 
-    The same stretch as an image must find to count as having found the crack (``finders``), so that
-    ``confidence`` compares like with like: a long crack crossing many frames counts each of them.
+    The same stretch of the same lines as an image must find to count as having found the crack
+    (``finders``), so that ``confidence`` compares like with like: a long crack crossing many frames
+    counts each of them, and a branch found by an image that misses the main line is seen by it too.
     """
-    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    enough = min(0.5 * float(steps.sum()), FOUND_MIN_POINTS * gsd_m)
+    steps = [np.linalg.norm(np.diff(points, axis=0), axis=1) for points in polylines]
+    enough = min(0.5 * float(sum(s.sum() for s in steps)), FOUND_MIN_POINTS * gsd_m)
     seen = []
     for name, view in views.items():
-        _, inside = view.in_frame(points)
-        visible = inside.copy()
-        visible[inside] = caster.visible_from(view, points[inside]) if inside.any() else []
-        if float(steps[visible[:-1] & visible[1:]].sum()) >= enough > 0:
+        visible_m = 0.0
+        for points, step in zip(polylines, steps, strict=True):
+            _, inside = view.in_frame(points)
+            visible = inside.copy()
+            visible[inside] = caster.visible_from(view, points[inside]) if inside.any() else []
+            visible_m += float(step[visible[:-1] & visible[1:]].sum())
+        if visible_m >= enough > 0:
             seen.append(name)
     return seen
 
@@ -224,11 +230,12 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     kept = [m for m in merged if id(m) not in rejected]
     timings["merge"] = time.perf_counter() - merge_begin
     kept = sorted(kept, key=lambda m: -m.length_m)
-    found_by = finders([np.concatenate([m.main, *(b for b, _ in m.branches)]) for m in kept], sightings,
+    lines_of = [[m.main, *(b for b, _ in m.branches)] for m in kept]
+    found_by = finders([np.concatenate(lines) for lines in lines_of], sightings,
                        options.duplicate_tolerance_gsd * gsd_m)
     measured = [crack_record("", replace(crack, images=sorted({*crack.images, *found})), structure, gsd_mm,
-                             _seen_in(views, caster, crack.main, gsd_m))
-                for crack, found in zip(kept, found_by, strict=True)]
+                             _seen_in(views, caster, lines, gsd_m))
+                for crack, found, lines in zip(kept, found_by, lines_of, strict=True)]
     records = [record for record in measured
                if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
     confirmed = [record for record in records if not _unconfirmed(record, gsd_mm, options)]

@@ -22,7 +22,7 @@ from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from pipeline.errors import UserError
 from projection.evaluate import crack_polylines, evaluate
-from projection.stage import ProjectionOptions, load_mesh, load_views, project_cracks
+from projection.stage import ProjectionOptions, _seen_in, load_mesh, load_views, project_cracks
 from tests.contracts import assert_conforms
 
 TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
@@ -196,3 +196,21 @@ def test_a_wide_crack_only_one_view_found_is_dropped(mission, tmp_path):
     assert len(found["one"][0]) == len(truth["cracks"]) and found["one"][1]["dropped_unconfirmed"] == 1
     assert evaluate({"cracks": found["one"][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
     assert len(found["all"][0]) == len(truth["cracks"]) + 1  # seen wherever it is visible: a crack
+
+
+def test_an_image_that_sees_only_a_branch_has_seen_the_crack(mission):
+    """``seen_in`` counts the branches as ``finders`` does: found by a view implies seen by it."""
+    data = mission[0]
+    views = load_views(data / "truth")
+    caster = load_mesh(data / "truth" / "structure.ply", ProjectionOptions().grazing_limit_deg)
+
+    def arc(azimuth_deg: float, z0: float, z1: float) -> np.ndarray:
+        z = np.linspace(z0, z1, 40)
+        azimuth = np.radians(azimuth_deg + 4.0 * (z - z0) / (z1 - z0))
+        return np.stack([1.75 * np.sin(azimuth), 1.75 * np.cos(azimuth), z], axis=1)
+
+    main, branch = arc(30.0, 0.9, 1.1), arc(30.0, 1.6, 1.8)
+    gsd_m = 1e-4  # 10 GSD is 1 mm: both lines are far longer, so any view holding 1 mm of either has seen it
+    seen_main, seen_branch = (set(_seen_in(views, caster, [line], gsd_m)) for line in (main, branch))
+    assert seen_main and seen_branch - seen_main  # some views hold the branch and not the main line
+    assert set(_seen_in(views, caster, [main, branch], gsd_m)) == seen_main | seen_branch
