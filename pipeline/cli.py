@@ -117,8 +117,9 @@ def cmd_segment(args: argparse.Namespace) -> int:
     """Find cracks in images: per image a mask, a confidence grid and width features."""
     from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
 
+    gate = {"flip_average_above": args.flip_average_above} if "flip_average_above" in args else {}
     config = SegmentConfig(mode=args.mode, weights=Path(args.weights) if args.weights else DEFAULT_WEIGHTS,
-                           overwrite=args.overwrite, flip_average=args.flip_average)
+                           overwrite=args.overwrite, **gate)
     if args.workspace:
         from pipeline.chain import run_job
         from pipeline.job import load_job
@@ -254,6 +255,19 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--until", metavar="STAGE", help="stop after this stage")
 
 
+def _flip_gate(text: str) -> float | None:
+    """``--flip-average-above``: a confidence of 0 or more, or ``off`` (None: never average)."""
+    if text == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a confidence of 0 or more or 'off', got {text!r}")
+    return value
+
+
 def _segment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="?", help="an image folder (or one image)")
     p.add_argument("-o", "--output", help="output folder")
@@ -261,8 +275,9 @@ def _segment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["cnn", "otsu"], default="cnn", help="cnn (default) or the Otsu baseline")
     p.add_argument("--weights", help="checkpoint to use (default: the shipped CPU model)")
     p.add_argument("--overwrite", action="store_true", help="recompute images whose outputs exist")
-    p.add_argument("--flip-average", action="store_true",
-                   help="average the CNN's grid over the image and its flips (4x the network's time)")
+    p.add_argument("--flip-average-above", type=_flip_gate, default=argparse.SUPPRESS, metavar="CONF",
+                   help="patches whose CNN grid reaches confidence CONF get the mean grid of the patch and its "
+                        "flips (default 0.1; 0: every patch, 4x the network's time; off: never)")
 
 
 def _evaluate_seg_args(p: argparse.ArgumentParser) -> None:

@@ -52,14 +52,16 @@ class ProjectionOptions(BaseModel):
     link_gsd: float = Field(6.0, gt=0)
     """Pieces and skeleton nodes this close belong to one crack (more than the duplicate tolerance, so
     what an image adds beyond an earlier image's points joins them)."""
-    gap_gsd: float = Field(80.0, ge=0)
+    gap_gsd: float = Field(100.0, ge=0)
     """Pieces whose ends face each other across a gap this short are one crack broken by the segmentation.
     A crack crossing a joint is cut over the joint's band: 37 mm (39 GSD) for the wide-crack scene's W3
     across the 6 mm joint, counted twice at 30. A crack thinner than a pixel is found in stretches: with
     the weights shipped on 2026-12-14 (afternoon) the half-size pier's P2 (0.35 mm at 1.0 mm GSD) came in
     four pieces 25-80 mm apart and P1 in three: 5 duplicates at 40, 2 at 60, none at 80; the full-size pier
     3, 2 and 1. The demo, the wide-crack scene and the unseen tower, at half and full size, kept their
-    counts."""
+    counts. 100 since the gated flip average (2026-12-14, evening): the full-size pier's P1, tapering to
+    0.26 mm (half a pixel at 0.55 mm GSD), was lost over 47 mm (85 GSD) near its top, and the demo's B
+    (0.5 mm at 0.96 mm GSD) joins across its gap too; every other scene kept its counts."""
     collinear_gap_ratio: float = Field(0.5, ge=0)
     """Cracks in line are one crack across a gap up to this fraction of the shorter one's length
     (merge.join_collinear; 0 turns it off): a crack that thins below resolution over a stretch. The

@@ -33,7 +33,7 @@ from segmentation.io import FEATURES_SCHEMA, IMAGE_SUFFIXES, read_gray, write_fe
 from segmentation.model import STRIDE, GridNet, fuse_for_inference, load_checkpoint, native_input_px, resolve_device
 from segmentation.refine import RefineConfig, otsu_in_aoi, pixel_filter, refine
 from segmentation.skeleton import Segment, skeleton_segments
-from segmentation.tiling import DEFAULT_PATCH_PX, GridGeometry, image_grid, predict_grid
+from segmentation.tiling import DEFAULT_PATCH_PX, FLIP_AVERAGE_ABOVE, GridGeometry, image_grid, predict_grid
 from segmentation.widths import WidthConfig, WidthPair, width_pairs
 
 #: The shipped CPU model (see ``segmentation/weights/MODEL_CARD.md``).
@@ -51,8 +51,9 @@ class SegmentConfig:
     patch_px: tuple[int, int] = DEFAULT_PATCH_PX
     batch_size: int = 8
     device: str = "auto"
-    flip_average: bool = False
-    """Average the grid over the image and its three flips (``tiling.predict_grid``): 4× the network's time."""
+    flip_average_above: float | None = FLIP_AVERAGE_ABOVE
+    """Patches whose grid reaches this confidence get the mean grid of the patch and its three flips
+    (``tiling.predict_grid``); None never averages, 0 averages every patch (4× the network's time)."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     widths: WidthConfig = field(default_factory=WidthConfig)
     min_spur_px: float = 10.0
@@ -149,7 +150,8 @@ def segment_image(
         probs = geometry.labels_from_mask(mask).astype(np.float32)
         stats = {"otsu_thresholds": thresholds, "crack_px": int(mask.sum())}
     else:
-        probs, geometry = predict_grid(model, gray, config.patch_px, config.batch_size, device, config.flip_average)
+        probs, geometry = predict_grid(model, gray, config.patch_px, config.batch_size, device,
+                                     config.flip_average_above)
         mask, stats = refine(gray, probs, geometry, config.refine)
     segments = skeleton_segments(mask, config.min_spur_px, config.border_px)
     pairs = width_pairs(gray, mask, segments, config.widths)

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pipeline.stages import Stage, StageContext, register
 from reconstruction.frames import read_selected
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
+from segmentation.tiling import FLIP_AVERAGE_ABOVE
 
 
 class SegmentationOptions(BaseModel):
@@ -29,9 +30,9 @@ class SegmentationOptions(BaseModel):
     """A checkpoint of ``towerscan train``; default the shipped CPU model."""
     device: str = "auto"
     batch_size: int = Field(8, ge=1)
-    flip_average: bool = False
-    """Average the CNN's grid over the image and its three flips: four times the network's time for a
-    steadier confidence (the quay-wall test tiles: grid AP 0.780 → 0.805)."""
+    flip_average_above: float | None = Field(FLIP_AVERAGE_ABOVE, ge=0)
+    """Patches whose CNN grid reaches this confidence get the mean grid of the patch and its three flips,
+    a steadier confidence (the quay-wall test tiles: grid AP 0.780 → 0.805); null: never, 0: every patch."""
     grid_threshold: float = Field(0.5, gt=0, lt=1)
     """Cell confidence that starts a region of interest (seed 002: 0.5)."""
     images_per_task: int = Field(16, ge=1)
@@ -41,7 +42,8 @@ class SegmentationOptions(BaseModel):
     def config(self) -> SegmentConfig:
         """The segmentation settings these options stand for."""
         base = SegmentConfig(mode=self.mode, weights=self.weights or DEFAULT_WEIGHTS, device=self.device,
-                             batch_size=self.batch_size, flip_average=self.flip_average, overwrite=True)
+                             batch_size=self.batch_size, flip_average_above=self.flip_average_above,
+                             overwrite=True)
         return replace(base, refine=replace(base.refine, grid_threshold=self.grid_threshold,
                                             grid_low_threshold=min(base.refine.grid_low_threshold,
                                                                    self.grid_threshold)))

@@ -100,36 +100,36 @@ def image_grid(width: int, height: int, patch_px: tuple[int, int], grid: tuple[i
     return GridGeometry(rows=-(-height * gh // ph), cols=-(-width * gw // pw), cell_px=(pw / gw, ph / gh))
 
 
-#: The flips averaged by ``predict_grid(..., flip_average=True)``: left-right, up-down, both.
+#: The flips averaged by ``predict_grid(..., flip_average_above=...)``: left-right, up-down, both.
 FLIPS = ((slice(None), slice(None, None, -1)), (slice(None, None, -1), slice(None)),
          (slice(None, None, -1), slice(None, None, -1)))
 
+#: Default gate of the flip average: patches whose plain grid reaches this confidence somewhere.
+#: Below the refinement's hysteresis floor (0.3), so a cell the average could lift into a region
+#: of interest sits in an averaged patch: on 36 simulated mission images, 5-15 of 4,800 cells at or
+#: above 0.3 differ from averaging every patch, and 0-1 at 0.5.
+FLIP_AVERAGE_ABOVE = 0.1
 
-def _grid_of_padded(model: GridNet, padded: np.ndarray, patch_px: tuple[int, int], batch_size: int,
-                    device: str | torch.device) -> np.ndarray:
-    """Crack confidence per cell of an image already padded to whole patches (rows × cols of all patches)."""
+
+def _resized_patches(padded: np.ndarray, patch_px: tuple[int, int], input_px: tuple[int, int]) -> np.ndarray:
+    """The patches of an image already padded to whole patches, row by row, resized (bicubic) to the input."""
     pw, ph = patch_px
-    in_w, in_h = model.config.input_px
-    gw, gh = model.config.grid
     origins = tile_origins(padded.shape[1], padded.shape[0], patch_px)
-    full = np.zeros((padded.shape[0] // ph * gh, padded.shape[1] // pw * gw), np.float32)
+    return np.stack([cv2.resize(padded[y : y + ph, x : x + pw], input_px, interpolation=cv2.INTER_CUBIC)
+                     for x, y in origins])
+
+
+def _patch_grids(model: GridNet, patches: np.ndarray, batch_size: int, device: str | torch.device) -> np.ndarray:
+    """Crack confidence per cell of each patch (n, grid rows, grid cols)."""
     # channels_last is 2–3× faster for these convolutions on CPU (measured in bench_seg.py).
     model = model.to(device=device, memory_format=torch.channels_last).eval()
+    grids = []
     with torch.inference_mode():
-        for start in range(0, len(origins), batch_size):
-            chunk = origins[start : start + batch_size]
-            patches = np.stack(
-                [
-                    cv2.resize(padded[y : y + ph, x : x + pw], (in_w, in_h), interpolation=cv2.INTER_CUBIC)
-                    for x, y in chunk
-                ]
-            )
-            x_t = torch.from_numpy(patches).clamp_(0, 1)[:, None].to(device, memory_format=torch.channels_last)
-            probs = model(x_t)[:, 0].float().cpu().numpy()
-            for (x, y), p in zip(chunk, probs, strict=True):
-                i, j = x // pw, y // ph
-                full[j * gh : (j + 1) * gh, i * gw : (i + 1) * gw] = p
-    return full
+        for start in range(0, len(patches), batch_size):
+            chunk = np.ascontiguousarray(patches[start : start + batch_size])
+            x_t = torch.from_numpy(chunk).clamp_(0, 1)[:, None].to(device, memory_format=torch.channels_last)
+            grids.append(model(x_t)[:, 0].float().cpu().numpy())
+    return np.concatenate(grids)
 
 
 def predict_grid(
@@ -138,25 +138,39 @@ def predict_grid(
     patch_px: tuple[int, int] = DEFAULT_PATCH_PX,
     batch_size: int = 8,
     device: str | torch.device = "cpu",
-    flip_average: bool = False,
+    flip_average_above: float | None = None,
 ) -> tuple[np.ndarray, GridGeometry]:
     """Crack confidence per grid cell of a whole image.
 
     ``gray`` is float32 (H, W) in [0, 1]. Returns (probabilities rows×cols, geometry);
-    cells that lie wholly in the padding are cropped off. ``flip_average`` also runs the
-    padded image flipped left-right, up-down and both, and averages the four grids: four
-    times the network's time for a steadier confidence (quay-wall test grid AP 0.780 → 0.805
-    with the stage-4 weights). The padded image is whole patches, so a flip maps cells onto cells
-    exactly.
+    cells that lie wholly in the padding are cropped off.
+
+    ``flip_average_above``: a patch whose plain grid reaches this confidence in some cell
+    is also run flipped left-right, up-down and both, and gets the mean of the four grids
+    (None: never; 0: every patch). The network is not symmetric, and the mean is the steadier
+    confidence (every patch of the quay-wall test tiles: grid AP 0.780 → 0.805 with the
+    stage-4 weights); gating it on the patches with a crack candidate keeps the extra time
+    to the share of patches that have one (a sixth of ``bench_seg.py``'s 20-MP image, a
+    quarter to a half of the simulated missions' images) instead of three more passes over
+    the whole image. Patches are run independently, so flipping a patch in place is
+    flipping the padded image and reading the patch back.
     """
     if gray.ndim != 2 or gray.size == 0:
         raise ValueError(f"expected a non-empty 2-D gray image, got shape {gray.shape}")
     h, w = gray.shape
+    (pw, ph), (gw, gh) = patch_px, model.config.grid
     padded = _padded(gray.astype(np.float32, copy=False), patch_px)
-    full = _grid_of_padded(model, padded, patch_px, batch_size, device)
-    if flip_average:
-        for flip in FLIPS:
-            full += _grid_of_padded(model, np.ascontiguousarray(padded[flip]), patch_px, batch_size, device)[flip]
-        full /= 1 + len(FLIPS)
+    patches = _resized_patches(padded, patch_px, model.config.input_px)
+    grids = _patch_grids(model, patches, batch_size, device)
+    if flip_average_above is not None:
+        chosen = np.flatnonzero(grids.max(axis=(1, 2)) >= flip_average_above)
+        if len(chosen):
+            total = grids[chosen]
+            for flip in FLIPS:
+                per_patch = (slice(None), *flip)
+                total = total + _patch_grids(model, patches[chosen][per_patch], batch_size, device)[per_patch]
+            grids[chosen] = total / (1 + len(FLIPS))
+    patch_rows, patch_cols = padded.shape[0] // ph, padded.shape[1] // pw
+    full = grids.reshape(patch_rows, patch_cols, gh, gw).transpose(0, 2, 1, 3).reshape(patch_rows * gh, patch_cols * gw)
     geometry = image_grid(w, h, patch_px, model.config.grid)
     return full[: geometry.rows, : geometry.cols], geometry

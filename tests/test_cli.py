@@ -82,3 +82,12 @@ def test_bad_flags_name_the_flag(tmp_path, flags, words):
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [f"towerscan: error: {words}"] or words in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("value", ["-0.5", "often", "nan"])
+def test_a_bad_flip_average_gate_is_one_line_exit_2(tmp_path, value):
+    result = towerscan("segment", str(tmp_path), "-o", str(tmp_path / "out"), "--flip-average-above", value)
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert "--flip-average-above" in result.stderr and "'off'" in result.stderr
+    assert not (tmp_path / "out").exists()

@@ -46,11 +46,27 @@ def test_flip_average_is_the_mean_over_the_flipped_images():
     flips = [predict_grid(model, np.ascontiguousarray(gray[:, ::-1]))[0][:, ::-1],
              predict_grid(model, np.ascontiguousarray(gray[::-1]))[0][::-1],
              predict_grid(model, np.ascontiguousarray(gray[::-1, ::-1]))[0][::-1, ::-1]]
-    averaged = predict_grid(model, gray, flip_average=True)[0]
+    averaged = predict_grid(model, gray, flip_average_above=0.0)[0]
     assert np.allclose(averaged, np.mean([plain, *flips], axis=0), atol=1e-5)
     assert not np.allclose(averaged, plain, atol=1e-3)  # the network is not symmetric
     small = rng.random((256, 256), dtype=np.float32)  # padded: the flips keep the cells in place
-    assert predict_grid(model, small, flip_average=True)[0].shape == predict_grid(model, small)[0].shape
+    assert predict_grid(model, small, flip_average_above=0.0)[0].shape == predict_grid(model, small)[0].shape
+
+
+def test_flip_average_only_where_a_patch_reaches_the_gate():
+    model = load_checkpoint(DEFAULT_WEIGHTS)[0].float().eval()
+    gray = np.random.default_rng(2).random((454, 682), dtype=np.float32)
+    plain, every = predict_grid(model, gray)[0], predict_grid(model, gray, flip_average_above=0.0)[0]
+    patch_max = plain.reshape(2, 14, 2, 21).max(axis=(1, 3))  # 2 × 2 patches of 14 × 21 cells
+    gate = float(np.median(patch_max))
+    gated = predict_grid(model, gray, flip_average_above=gate)[0]
+    for row in range(2):
+        for col in range(2):
+            cells = np.s_[row * 14 : (row + 1) * 14, col * 21 : (col + 1) * 21]
+            expected = every[cells] if patch_max[row, col] >= gate else plain[cells]
+            assert np.allclose(gated[cells], expected, atol=1e-6)
+    assert 0 < (patch_max >= gate).sum() < 4
+    assert np.array_equal(predict_grid(model, gray, flip_average_above=2.0)[0], plain)
 
 
 def test_one_pixel_wide_image():

@@ -29,7 +29,7 @@ from pipeline.atomic import write_json_atomic
 from segmentation.metrics import evaluate_seg
 from segmentation.model import count_parameters, fuse_for_inference, load_checkpoint
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment, segment_image
-from segmentation.tiling import predict_grid
+from segmentation.tiling import FLIP_AVERAGE_ABOVE, predict_grid
 
 WIDTH, HEIGHT = 5456, 3632
 
@@ -129,6 +129,8 @@ def main() -> None:
     grid_cnn_raw = time_best(lambda: predict_grid(model, gray))
     grid_cnn = time_best(lambda: predict_grid(fused, gray))
     config = SegmentConfig()
+    grid_cnn_gated = time_best(lambda: predict_grid(fused, gray, flip_average_above=config.flip_average_above))
+    grid_cnn_every = time_best(lambda: predict_grid(fused, gray, flip_average_above=0.0), repeats=1)
     chain = time_best(lambda: segment_image(gray, fused, config), repeats=1)
     n_params = count_parameters(model)
     base = min(range(4, 17), key=lambda b: abs(count_parameters(UNet(b)) - n_params))
@@ -144,7 +146,13 @@ def main() -> None:
             "params": n_params,
             "s_per_20mp": grid_cnn,
         },
-        {"model": "gridnet chain: CNN + refine + skeleton + widths", "params": n_params, "s_per_20mp": chain},
+        {
+            "model": f"gridnet BN folded, flip average above {FLIP_AVERAGE_ABOVE:g} (default)",
+            "params": n_params,
+            "s_per_20mp": grid_cnn_gated,
+        },
+        {"model": "gridnet BN folded, flip average on every patch", "params": n_params, "s_per_20mp": grid_cnn_every},
+        {"model": "gridnet chain (default): CNN + refine + skeleton + widths", "params": n_params, "s_per_20mp": chain},
         {
             "model": f"pixel U-Net base {base} (512 px tiles)",
             "params": count_parameters(unet),

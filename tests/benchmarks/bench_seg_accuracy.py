@@ -137,10 +137,13 @@ def main() -> None:
     ap.add_argument("--sim-width-scale", type=float, default=1.0, help="multiply every crack width of the scene")
     ap.add_argument("--sim-only", action="store_true", help="only the --sim/--sim-mission rows")
     ap.add_argument("--weights", type=Path, default=None, help="grid CNN weights (default: the shipped ones)")
-    ap.add_argument("--flip-average", action="store_true", help="average the grid over the image's flips")
+    ap.add_argument("--flip-average-above", default="default",
+                    help="gate of the flip average: a confidence (0: every patch), 'off', or the stage's default")
     args = ap.parse_args()
-    base = SegmentConfig(progress=False, flip_average=args.flip_average,
-                         **({"weights": args.weights} if args.weights else {}))
+    options = {"weights": args.weights} if args.weights else {}
+    if args.flip_average_above != "default":
+        options["flip_average_above"] = None if args.flip_average_above == "off" else float(args.flip_average_above)
+    base = SegmentConfig(progress=False, **options)
     result = {}
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
