@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import math
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -255,14 +256,14 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--until", metavar="STAGE", help="stop after this stage")
 
 
-def _flip_gate(text: str) -> float | None:
-    """``--flip-average-above``: a confidence of 0 or more, or ``off`` (None: never average)."""
+def parse_flip_gate(text: str) -> float | None:
+    """``--flip-average-above`` (here and in the benchmarks): a confidence of 0 or more, or ``off`` (None)."""
     if text == "off":
         return None
     try:
         value = float(text)
     except ValueError:
-        value = -1.0
+        value = math.nan  # not a number: refused below, as a negative one is
     if not value >= 0:
         raise argparse.ArgumentTypeError(f"expected a confidence of 0 or more or 'off', got {text!r}")
     return value
@@ -275,7 +276,7 @@ def _segment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["cnn", "otsu"], default="cnn", help="cnn (default) or the Otsu baseline")
     p.add_argument("--weights", help="checkpoint to use (default: the shipped CPU model)")
     p.add_argument("--overwrite", action="store_true", help="recompute images whose outputs exist")
-    p.add_argument("--flip-average-above", type=_flip_gate, default=argparse.SUPPRESS, metavar="CONF",
+    p.add_argument("--flip-average-above", type=parse_flip_gate, default=argparse.SUPPRESS, metavar="CONF",
                    help="patches whose CNN grid reaches confidence CONF get the mean grid of the patch and its "
                         "flips (default 0.1; 0: every patch, 4x the network's time; off: never)")
 

@@ -29,7 +29,7 @@ from pipeline.atomic import write_json_atomic
 from segmentation.metrics import evaluate_seg
 from segmentation.model import count_parameters, fuse_for_inference, load_checkpoint
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment, segment_image
-from segmentation.tiling import FLIP_AVERAGE_ABOVE, predict_grid
+from segmentation.tiling import predict_grid
 
 WIDTH, HEIGHT = 5456, 3632
 
@@ -147,7 +147,7 @@ def main() -> None:
             "s_per_20mp": grid_cnn,
         },
         {
-            "model": f"gridnet BN folded, flip average above {FLIP_AVERAGE_ABOVE:g} (default)",
+            "model": f"gridnet BN folded, flip average above {config.flip_average_above:g} (default)",
             "params": n_params,
             "s_per_20mp": grid_cnn_gated,
         },

@@ -38,6 +38,7 @@ from flightplan.sim.joint_masks import write_seg_truth
 from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from pipeline.atomic import write_json_atomic
+from pipeline.cli import parse_flip_gate
 from segmentation.data import mask_samples, split, yolo_samples
 from segmentation.metrics import evaluate_seg
 from segmentation.segment import SegmentConfig, segment
@@ -137,12 +138,12 @@ def main() -> None:
     ap.add_argument("--sim-width-scale", type=float, default=1.0, help="multiply every crack width of the scene")
     ap.add_argument("--sim-only", action="store_true", help="only the --sim/--sim-mission rows")
     ap.add_argument("--weights", type=Path, default=None, help="grid CNN weights (default: the shipped ones)")
-    ap.add_argument("--flip-average-above", default="default",
-                    help="gate of the flip average: a confidence (0: every patch), 'off', or the stage's default")
+    ap.add_argument("--flip-average-above", type=parse_flip_gate, default=argparse.SUPPRESS,
+                    help="gate of the flip average: a confidence (0: every patch) or 'off'; default the stage's")
     args = ap.parse_args()
     options = {"weights": args.weights} if args.weights else {}
-    if args.flip_average_above != "default":
-        options["flip_average_above"] = None if args.flip_average_above == "off" else float(args.flip_average_above)
+    if "flip_average_above" in args:
+        options["flip_average_above"] = args.flip_average_above
     base = SegmentConfig(progress=False, **options)
     result = {}
     with tempfile.TemporaryDirectory() as t:
