@@ -6,11 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-CHECKER = Path(__file__).resolve().parents[2] / "shared" / "contracts" / "check.py"
+from tests.fixtures import contract_checker
 
 
 def assert_conforms(*paths: Path) -> None:
     """Run the contract checker on ``paths``; fail with its report when any file does not conform."""
-    result = subprocess.run([sys.executable, str(CHECKER), *map(str, paths)], capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run([sys.executable, str(contract_checker()), *map(str, paths)], capture_output=True,
+                            text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr

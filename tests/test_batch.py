@@ -18,11 +18,8 @@ from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from pipeline.errors import UserError
 from tests.contracts import assert_conforms
+from tests.fixtures import STRUCTURE, TOWER
 from workflows.batch import load_batch
-
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
-STRUCTURE = ("structure: {type: cylinder, base_radius_m: 1.75, height_m: 3.0, "
-             "reference: {lat: 32.99, lon: 112.53, alt_m: 150.0}}")
 
 
 @pytest.fixture(scope="module")

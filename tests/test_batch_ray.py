@@ -28,13 +28,10 @@ from flightplan.simulate import simulate  # noqa: E402
 from flightplan.spec import load_inspection_spec  # noqa: E402
 from pipeline.errors import UserError  # noqa: E402
 from tests.contracts import assert_conforms  # noqa: E402
+from tests.fixtures import STRUCTURE, TOWER  # noqa: E402
 from tests.outputs import assert_same_results  # noqa: E402
 from workflows.batch import JobResult, run_batch  # noqa: E402
 from workflows.ray_executor import run_batch_ray, stage_resources  # noqa: E402
-
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
-STRUCTURE = ("structure: {type: cylinder, base_radius_m: 1.75, height_m: 3.0, "
-             "reference: {lat: 32.99, lon: 112.53, alt_m: 150.0}}")
 
 
 @pytest.fixture(scope="module")

@@ -36,8 +36,8 @@ from reconstruction.dense.workspace import DenseWorkspace
 from reconstruction.dense_stage import DENSE, MESH, DenseOptions, MeshOptions
 from reconstruction.mesh.compare import distance_to, round_region, sample, surface_agreement
 from tests.contracts import assert_conforms
+from tests.fixtures import TOWER
 
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
 SPEC = load_inspection_spec(TOWER)
 SCALE = 0.16
 GSD_M = 0.00048 * 2000 / round(2000 * SCALE)

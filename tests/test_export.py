@@ -23,15 +23,7 @@ from flightplan.export.qgc import build_qgc_plan, write_qgc_plan
 from flightplan.geodesy import enu_to_wgs84
 from flightplan.plan import Plan, Waypoint
 from pipeline.errors import UserError
-
-
-def scene(name: str) -> Path:
-    """A shared example scene: the checkout's ``shared/scenes`` or the workplace's; skip when absent."""
-    for folder in (Path(__file__).resolve().parents[1] / "shared" / "scenes", Path("/work/shared/scenes")):
-        if (folder / name).exists():
-            return folder / name
-    pytest.skip(f"example scene {name} not available")
-
+from tests.fixtures import SCENES
 
 NS = {"kml": "http://www.opengis.net/kml/2.2", "wpml": "http://www.dji.com/wpmz/1.0.2"}
 REFERENCE = {"lat": 47.37, "lon": 8.54, "alt_m": 410.0}
@@ -345,7 +337,7 @@ def test_planner_tower_section_exports(tmp_path: Path) -> None:
     from flightplan.planner import make_plan
     from flightplan.spec import load_inspection_spec
 
-    plan = make_plan(load_inspection_spec(scene("tower_section.yaml")), "tower_section.yaml")
+    plan = make_plan(load_inspection_spec(SCENES / "tower_section.yaml"), "tower_section.yaml")
     written = write_missions(plan, tmp_path)
     assert {p.name for p in written} >= {"mission.kmz", "mission.plan", "mission.csv", "mission.geojson"}
     _, waylines = _read_kmz(tmp_path / "mission.kmz")

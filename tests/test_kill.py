@@ -23,16 +23,11 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from pydantic import BaseModel, ConfigDict
 
-from flightplan.plan import write_plan
-from flightplan.planner import make_plan
-from flightplan.simulate import simulate
-from flightplan.spec import load_inspection_spec
 from pipeline import stages
 from pipeline.atomic import remove_stale_temps
 from pipeline.errors import UserError
@@ -40,24 +35,10 @@ from pipeline.job import load_job
 from pipeline.runner import run_job, workspace_lock
 from pipeline.stages import Stage, StageContext
 from pipeline.workspace import Workspace
+from tests.fixtures import STRUCTURE
 from tests.outputs import assert_same_results, files
 
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
-STRUCTURE = ("structure: {type: cylinder, base_radius_m: 1.75, height_m: 3.0, "
-             "reference: {lat: 32.99, lon: 112.53, alt_m: 150.0}}")
 KILLS = 10
-
-
-@pytest.fixture(scope="module")
-def tiny_job(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("kill")
-    plan = make_plan(load_inspection_spec(TOWER))
-    plan = replace(plan, waypoints=[replace(wp, shots=min(wp.shots, 1)) for wp in plan.waypoints])
-    flight = simulate(write_plan(plan, root / "plan.json"), TOWER, root / "data", scale=0.2, max_images=12)
-    job = root / "job.yaml"
-    job.write_text(f"{STRUCTURE}\ninputs:\n  images: {flight / 'images'}\n  flight_log: {flight / 'flight_log.csv'}\n"
-                   "stages:\n  segmentation: {mode: otsu}\n  dense: {enabled: false}\n  sfm: {num_threads: 1}\n")
-    return job
 
 
 def cli(*args: str) -> list[str]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +12,7 @@ from flightplan.clearance import leg_samples, obstacles_for
 from flightplan.planner import make_plan
 from flightplan.spec import InspectionSpec, load_inspection_spec
 from pipeline.errors import UserError
-
-SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+from tests.fixtures import SCENES
 
 
 def spec(**sections) -> InspectionSpec:

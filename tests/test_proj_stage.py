@@ -24,8 +24,7 @@ from pipeline.errors import UserError
 from projection.evaluate import crack_polylines, evaluate
 from projection.stage import ProjectionOptions, _seen_in, load_mesh, load_views, project_cracks
 from tests.contracts import assert_conforms
-
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
+from tests.fixtures import TOWER
 
 
 @pytest.fixture(scope="module")

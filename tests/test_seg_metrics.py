@@ -35,6 +35,7 @@ from segmentation.metrics import (
 )
 from segmentation.segment import SegmentConfig, segment
 from segmentation.tiling import image_grid
+from tests.fixtures import TOWER
 from tests.test_seg_widths import draw_crack
 
 
@@ -234,8 +235,6 @@ def test_width_error_of_segmented_drawn_cracks(tmp_path):
     assert r["width_pairs_matched"] >= 0.9 * r["width_pairs"] > 200
     assert r["width_err_px_median"] <= 0.3 and abs(r["width_bias_px_median"]) <= 0.3
 
-
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
 
 
 def _simulated(tmp: Path, stops: tuple[int, ...], scale: float) -> Path:

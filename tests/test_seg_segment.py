@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -13,16 +11,8 @@ import pytest
 
 from pipeline.errors import UserError
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
+from tests.contracts import assert_conforms
 from tests.test_seg_widths import draw_crack
-
-CHECK = Path(__file__).resolve().parents[2] / "shared" / "contracts" / "check.py"
-if not CHECK.exists():
-    CHECK = Path("/work/shared/contracts/check.py")
-
-
-def assert_contract(*files: Path) -> None:
-    result = subprocess.run([sys.executable, str(CHECK), *map(str, files)], capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
 
 
 @pytest.fixture
@@ -57,7 +47,7 @@ def test_otsu_baseline_outputs_and_awkward_inputs(images, tmp_path):
     assert np.median([p["width_px"] for s in deep["segments"] for p in s["pairs"]]) == pytest.approx(6.0, abs=0.3)
     sliver = json.loads((out / "sliver.features.json").read_text())
     assert (sliver["width_px"], sliver["height_px"], sliver["segments"]) == (1, 50, [])
-    assert_contract(*out.glob("*.features.json"))
+    assert_conforms(*out.glob("*.features.json"))
 
 
 def test_shipped_model_runs_and_resumes(images, tmp_path):
@@ -68,7 +58,7 @@ def test_shipped_model_runs_and_resumes(images, tmp_path):
     assert doc["model"]["name"].startswith("gridnet-") and doc["grid"]["cell_px"] == [341 / 21, 227 / 14]
     grid = cv2.imread(str(out / "crack.grid.png"), cv2.IMREAD_UNCHANGED)
     assert grid.shape == (15, 23)  # 240×360 image: 15 rows, 23 columns of 16.2 px cells
-    assert_contract(out / "crack.features.json", out / "sliver.features.json")
+    assert_conforms(out / "crack.features.json", out / "sliver.features.json")
     first = json.loads((out / "stats.json").read_text())["per_image"][0]
     again = json.loads((segment(images / "crack.png", out, config) / "stats.json").read_text())
     assert again["reused"] == ["crack.png"] and again["computed"] == 0 and again["images"] == 1

@@ -21,8 +21,7 @@ from flightplan.simulate import simulate
 from flightplan.spec import BranchSpec, CrackSpec, load_inspection_spec
 from pipeline.errors import UserError
 from tests.contracts import assert_conforms
-
-SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+from tests.fixtures import SCENES
 
 
 def _first_stops(scene: Path, tmp: Path, count: int) -> Path:

@@ -11,8 +11,7 @@ from flightplan.plan import write_plan
 from flightplan.planner import make_plan
 from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-
-TOWER = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "tower_section.yaml"
+from tests.fixtures import TOWER
 
 
 def test_pycolmap_registers_the_tower_section_mission(tmp_path: Path) -> None:

@@ -21,9 +21,7 @@ from flightplan.sim.optics import Intrinsics, Pose, project
 from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from tests.contracts import assert_conforms
-
-SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
-TOWER = SCENES / "tower_section.yaml"
+from tests.fixtures import TOWER
 
 
 def _plan_near(tmp: Path, azimuth_deg: float, height_m: float, count: int) -> Path:
