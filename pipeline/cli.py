@@ -15,11 +15,15 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from pipeline import __version__
 from pipeline.errors import UserError
 from pipeline.logs import configure_console
+from pipeline.workspace import Workspace
+
+if TYPE_CHECKING:
+    from pipeline.job import JobSpec
 
 log = logging.getLogger("towerscan.cli")
 
@@ -116,24 +120,44 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
 def cmd_segment(args: argparse.Namespace) -> int:
     """Find cracks in images: per image a mask, a confidence grid and width features."""
-    from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
+    from dataclasses import replace
 
-    gate = {"flip_average_above": args.flip_average_above} if "flip_average_above" in args else {}
-    config = SegmentConfig(mode=args.mode, weights=Path(args.weights) if args.weights else DEFAULT_WEIGHTS,
-                           overwrite=args.overwrite, **gate)
+    from segmentation.stage import SegmentationOptions
+
+    # Only the flags given on the command line: with -w they override the job's stages.segmentation.
+    flags = {key: getattr(args, key) for key in ("mode", "weights", "flip_average_above") if key in args}
     if args.workspace:
-        from pipeline.chain import run_job
-        from pipeline.job import load_job
-        from pipeline.workspace import Workspace
-
-        workspace = Workspace(Path(args.workspace))
-        run_job(load_job(workspace.job_yaml), workspace, rerun_from="segmentation", until="segmentation")
-        print(workspace.stage_dir("segmentation"))
-        return 0
+        if args.images or args.output:
+            raise UserError("segment: give IMAGES and -o OUT, or -w WORKSPACE, not both")
+        return _segment_workspace(Workspace(Path(args.workspace)), flags, overwrite=args.overwrite)
     if not args.images or not args.output:
         raise UserError("segment: give IMAGES and -o OUT, or -w WORKSPACE")
+    from segmentation.segment import segment
+
+    config = replace(SegmentationOptions.model_validate(flags).config(), overwrite=args.overwrite)
     print(segment(Path(args.images), Path(args.output), config))
     return 0
+
+
+def _segment_workspace(workspace: Workspace, flags: dict[str, Any], overwrite: bool) -> int:
+    """``segment -w``: the workspace's segmentation stage with the flags' options; rerun only when they changed
+    (or ``--overwrite``). The job recorded in the workspace keeps the options it ran with."""
+    from pipeline.chain import run_job
+
+    job = _workspace_job(workspace)
+    job.stages["segmentation"] = {**job.stages.get("segmentation", {}), **flags}
+    run_job(job, workspace, rerun_from="segmentation" if overwrite else None, until="segmentation")
+    print(workspace.stage_dir("segmentation"))
+    return 0
+
+
+def _workspace_job(workspace: Workspace) -> JobSpec:
+    """The job a workspace ran, for the stage commands on it (``segment -w``, ``project``)."""
+    from pipeline.job import load_job
+
+    if not workspace.job_yaml.exists():
+        raise UserError(f"{workspace.job_yaml}: not a towerscan workspace (no job.yaml); run towerscan run first")
+    return load_job(workspace.job_yaml)
 
 
 def cmd_evaluate_seg(args: argparse.Namespace) -> int:
@@ -166,13 +190,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_project(args: argparse.Namespace) -> int:
     """Place the cracks of a workspace on its mesh, once, and measure them (projection/cracks.json)."""
     from pipeline.chain import run_job
-    from pipeline.job import load_job
-    from pipeline.workspace import Workspace
 
     workspace = Workspace(Path(args.workspace))
-    if not workspace.job_yaml.exists():
-        raise UserError(f"{workspace.job_yaml}: not a towerscan workspace (no job.yaml); run towerscan run first")
-    run_job(load_job(workspace.job_yaml), workspace, rerun_from="projection", until="projection")
+    run_job(_workspace_job(workspace), workspace, rerun_from="projection", until="projection")
     print(workspace.stage_dir("projection") / "cracks.json")
     return 0
 
@@ -272,10 +292,13 @@ def parse_flip_gate(text: str) -> float | None:
 def _segment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="?", help="an image folder (or one image)")
     p.add_argument("-o", "--output", help="output folder")
-    p.add_argument("-w", "--workspace", help="segment a job workspace's selected frames instead")
-    p.add_argument("--mode", choices=["cnn", "otsu"], default="cnn", help="cnn (default) or the Otsu baseline")
-    p.add_argument("--weights", help="checkpoint to use (default: the shipped CPU model)")
-    p.add_argument("--overwrite", action="store_true", help="recompute images whose outputs exist")
+    p.add_argument("-w", "--workspace", help="segment a job workspace's selected frames instead (the flags "
+                                             "below override its job's stages.segmentation options)")
+    p.add_argument("--mode", choices=["cnn", "otsu"], default=argparse.SUPPRESS,
+                   help="cnn (default) or the Otsu baseline")
+    p.add_argument("--weights", default=argparse.SUPPRESS, help="checkpoint to use (default: the shipped CPU model)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="recompute images whose outputs exist (-w: rerun the stage even when it is up to date)")
     p.add_argument("--flip-average-above", type=parse_flip_gate, default=argparse.SUPPRESS, metavar="CONF",
                    help="patches whose CNN grid reaches confidence CONF get the mean grid of the patch and its "
                         "flips (default 0.1; 0: every patch, 4x the network's time; off: never)")

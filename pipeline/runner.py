@@ -181,7 +181,7 @@ def _run_stage(stage: Stage, job: JobSpec, options: Any, workspace: Workspace, m
     begin = time.perf_counter()
     with stage_log(workspace.logs_dir, stage.name) as stage_logger:
         share = cpu_threads(0)
-        stage_logger.info("%s: started%s", stage.name, f" ({share} CPU threads, the batch's share)" if share else "")
+        stage_logger.debug("%s: started%s", stage.name, f" ({share} CPU threads, the batch's share)" if share else "")
         try:
             with atomic_dir(final_dir) as tmp:
                 written = stage.run(StageContext(job, options, workspace, tmp, stage_logger))

@@ -12,8 +12,8 @@ from __future__ import annotations
 import io
 import platform
 from collections.abc import Callable
-from dataclasses import dataclass
-from datetime import UTC, datetime
+from dataclasses import dataclass, field
+from datetime import UTC, date, datetime
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -87,6 +87,8 @@ class ReportContent:
     changes: list[Change] | None
     crops_per_crack: int
     tolerances_text: str
+    report_date: date = field(default_factory=lambda: datetime.now(UTC).date())
+    """The date the report states, on its cover and in the PDF's creation and modification dates."""
 
 
 class _Styles:
@@ -112,7 +114,8 @@ class _Styles:
 class _Document(BaseDocTemplate):
     """A4 with a running header and a page number; h1 headings feed the table of contents."""
 
-    def __init__(self, path: Path, title: str, styles: _Styles) -> None:
+    def __init__(self, path: Path, title: str, styles: _Styles, report_date: date) -> None:
+        self.report_date = report_date
         super().__init__(str(path), pagesize=A4, leftMargin=MARGIN, rightMargin=MARGIN, topMargin=MARGIN + 4 * mm,
                          bottomMargin=MARGIN, title=title, author="towerscan", creator=f"towerscan {__version__}",
                          invariant=True, initialFontName=styles.font, initialFontSize=9)
@@ -120,6 +123,12 @@ class _Document(BaseDocTemplate):
         self.heading_text = title
         frame = Frame(MARGIN, MARGIN, TEXT_W, PAGE_H - 2 * MARGIN - 4 * mm, id="body")
         self.addPageTemplates([PageTemplate("page", [frame], onPage=self._decorate)])
+
+    def beforeDocument(self) -> None:  # noqa: N802  (reportlab's hook, called once the canvas exists)
+        # Invariant mode keeps the bytes reproducible but stamps 2000-01-01: the PDF's CreationDate and
+        # ModDate are the report's own date instead (midnight UTC, so one day's reruns stay identical).
+        stamp = f"D:{self.report_date:%Y%m%d}000000+00'00'"
+        self.canv.setDateFormatter(lambda *_: stamp)
 
     def _decorate(self, canvas: Any, doc: Any) -> None:
         canvas.saveState()
@@ -238,7 +247,7 @@ def _cover(content: ReportContent, s: _Styles) -> list[Flowable]:
             ("Site", spec.site or "\u2013"), ("Client", spec.client or "\u2013"),
             ("Inspector", spec.inspector or "\u2013"),
             ("Inspection date", inputs.inspection_date or "\u2013 (no flight log)"),
-            ("Report date", datetime.now(UTC).date().isoformat()),
+            ("Report date", content.report_date.isoformat()),
             ("Reviewed by", f"{review.reviewer or DASH}, {review.date.isoformat() if review.date else DASH}"
              if inputs.review.path else "not reviewed (no review.yaml)"),
             ("Geodetic origin", (f"lat {inputs.origin['lat']:.7f}\u00b0, lon {inputs.origin['lon']:.7f}\u00b0, "
@@ -532,5 +541,5 @@ def write_pdf(path: Path, content: ReportContent) -> Path:
              + _crack_table(content, styles) + _review(content, styles) + _comparison(content, styles)
              + _details(content, styles) + _method(content, styles))
     with atomic_path(Path(path)) as tmp:
-        _Document(tmp, title, styles).multiBuild(story)
+        _Document(tmp, title, styles, content.report_date).multiBuild(story)
     return Path(path)

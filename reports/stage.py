@@ -71,7 +71,7 @@ def _resolve(path: Path | None, root: Path) -> Path | None:
 def _timed(label: str, timings: dict[str, float], start: float) -> float:
     now = time.perf_counter()
     timings[label] = round(now - start, 3)
-    log.info("report: %s in %.1f s", label, now - start)
+    log.debug("report: %s in %.1f s", label, now - start)
     return now
 
 

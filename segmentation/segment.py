@@ -203,7 +203,7 @@ def segment_batch(batch: SegmentBatch) -> BatchResult:
     model, model_json = _model_info(config)
     device = resolve_device(config.device)
     result = BatchResult(model_json)
-    for path in tqdm(batch.files, desc="segment", unit="img", disable=not config.progress):
+    for path in tqdm(batch.files, desc="segment", unit="img", disable=None if config.progress else True):
         outputs = [out_dir / f"{path.stem}{s}" for s in (".mask.png", ".grid.png", ".features.json")]
         if not config.overwrite and all(p.exists() for p in outputs):
             result.reused.append(path.name)

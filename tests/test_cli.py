@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,8 +13,7 @@ import pytest
 
 from pipeline.cli import COMMANDS
 from tests.contracts import assert_conforms
-
-SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+from tests.fixtures import SCENES
 
 
 def towerscan(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -91,3 +92,42 @@ def test_a_bad_flip_average_gate_is_one_line_exit_2(tmp_path, value):
     assert len(result.stderr.strip().splitlines()) == 1
     assert "--flip-average-above" in result.stderr and "'off'" in result.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.fixture(scope="module")
+def tiny_workspace(tiny_job, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """The tiny job run up to its segmentation by ``towerscan run``, and what the command printed."""
+    work = tmp_path_factory.mktemp("cli") / "work"
+    return work, towerscan("run", str(tiny_job), "-w", str(work), "--until", "segmentation")
+
+
+def test_the_terminal_shows_stage_lines_and_the_logs_keep_colmap(tiny_workspace):
+    work, result = tiny_workspace
+    assert result.returncode == 0, result.stderr[-2000:]
+    glog = re.compile(r"^[IWEF]\d{8} [\d:.]+ +\d+ \w+\.cc:\d+\]", re.M)  # COLMAP's glog line prefix
+    assert not glog.search(result.stderr + result.stdout)
+    assert "INFO: sfm: done in" in result.stderr
+    assert len((result.stdout + result.stderr).splitlines()) < 20
+    assert len(glog.findall((work / "logs" / "sfm.log").read_text())) > 10
+
+
+def test_segment_on_a_workspace_honours_its_flags(tiny_workspace, tmp_path):
+    """``segment -w`` runs the stage with the flags' options, reruns only when they change or on --overwrite."""
+    work = tmp_path / "work"
+    shutil.copytree(tiny_workspace[0], work)
+    stats_path = work / "segmentation" / "stats.json"
+    assert json.loads(stats_path.read_text())["mode"] == "otsu"  # the job's
+
+    def segment(*flags: str) -> dict:
+        result = towerscan("segment", "-w", str(work), *flags)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert result.stdout.strip() == str(work / "segmentation")
+        return json.loads(stats_path.read_text())
+
+    cnn = segment("--mode", "cnn", "--flip-average-above", "off")
+    assert cnn["mode"] == "cnn" and cnn["config"]["flip_average_above"] is None
+    assert segment() == cnn  # the workspace's job now holds those options: up to date, not rerun
+    assert segment("--overwrite")["timings_s"] != cnn["timings_s"]  # rerun on request
+    assert segment("--mode", "otsu")["mode"] == "otsu"
+    result = towerscan("segment", str(work), "-w", str(work))
+    assert result.returncode == 2 and "not both" in result.stderr

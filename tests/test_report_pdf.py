@@ -63,6 +63,14 @@ def test_every_crack_and_its_measurements_are_in_the_pdf(mission):
         assert figure in text
 
 
+def test_pdf_creation_and_modification_dates_are_the_report_date(mission):
+    work, _ = mission
+    reader = PdfReader(work / "report" / "report.pdf")
+    stated = re.search(r"Report date (\d{4}-\d{2}-\d{2})", pdf_text(work / "report" / "report.pdf")).group(1)
+    assert reader.metadata.creation_date.date().isoformat() == stated  # not reportlab's invariant 2000-01-01
+    assert reader.metadata.modification_date.date().isoformat() == stated
+
+
 def test_pdf_renders_with_embedded_fonts(mission, tmp_path):
     work, _ = mission
     pdf = work / "report" / "report.pdf"
