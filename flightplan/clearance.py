@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightplan.spec import BoxSpec, KeepOut
-from flightplan.structures import RoundSpec, radius_at
+from geometry.specs import BoxSpec, KeepOut
+from geometry.structures import RoundSpec, radius_at
 
 
 @dataclass(frozen=True)

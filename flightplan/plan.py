@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
-from flightplan.camera import Camera, camera_from_dict
-from pipeline.atomic import write_json_atomic
-from pipeline.documents import read_document
-from pipeline.errors import UserError
+from core.atomic import write_json_atomic
+from core.documents import read_document
+from core.errors import UserError
+from geometry.camera import Camera, camera_from_dict
 
 PLAN_SCHEMA = "towerscan.plan/1"
 
@@ -45,13 +45,52 @@ class Waypoint:
         return {key: value for key, value in asdict(self).items() if value is not None}
 
 
+@dataclass(kw_only=True)
+class DerivedFigures:
+    """The figures the planner derived (``plan.json``'s ``derived``): distance, resolution, coverage, route."""
+
+    standoff_m: float
+    gsd_mm: float
+    """Ground sample distance across the image at the standoff, mm/px (the design value; the flight's
+    own is measured by the stages from the reconstruction)."""
+    gsd_y_mm: float | None = None
+    footprint_m: list[float]
+    overlap: dict[str, float] = field(default_factory=dict)
+    """Planned and achieved horizontal and vertical overlaps."""
+    rotation_step_deg: float | None = None
+    rotation_step_flat_deg: float | None = None
+    column_spacing: float | None = None
+    vertical_step_m: float | None = None
+    columns: int = 0
+    corner_columns: int = 0
+    rows: int = 0
+    stops: int
+    images: int
+    transit_points: int = 0
+    path_length_m: float = 0.0
+    flight_time_s: float = 0.0
+    batteries: int = 1
+    battery_plan: list[dict[str, Any]] = field(default_factory=list)
+    max_alt_agl_m: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> DerivedFigures:
+        """From ``plan.json``: keys this version does not know are ignored (a newer planner's)."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{key: value for key, value in values.items() if key in known})
+
+
 @dataclass
 class Plan:
     """A planned mission: the inputs echoed, the derived figures, and the route."""
 
     structure: dict[str, Any]
     camera: Camera
-    derived: dict[str, Any]
+    derived: DerivedFigures
     waypoints: list[Waypoint]
     mission: dict[str, Any] = field(default_factory=dict)
     region: dict[str, Any] = field(default_factory=dict)
@@ -76,7 +115,7 @@ class Plan:
             "mission": self.mission,
             "region": self.region,
             "home_m": self.home_m,
-            "derived": self.derived,
+            "derived": self.derived.to_dict(),
             "warnings": self.warnings,
             "waypoints": [wp.to_dict() for wp in self.waypoints],
         }
@@ -95,7 +134,7 @@ def read_plan(path: Path) -> Plan:
         return Plan(
             structure=doc["structure"],
             camera=camera_from_dict(doc["camera"]),
-            derived=doc["derived"],
+            derived=DerivedFigures.from_dict(doc["derived"]),
             waypoints=waypoints,
             mission=doc.get("mission", {}),
             region=doc.get("region", {}),

@@ -47,23 +47,23 @@ def summary_rows(plan: Plan) -> list[tuple[str, str]]:
     """The rows of the summary table ``towerscan plan`` prints."""
     d = plan.derived
     rows = [
-        ("standoff", f"{d['standoff_m']:.3f} m"),
-        ("GSD", f"{d['gsd_mm']:.4f} mm/px"),
-        ("footprint", f"{d['footprint_m'][0]:.3f} x {d['footprint_m'][1]:.3f} m"),
-        ("overlap (h / v)", f"{d['overlap']['horizontal']:.0%} / {d['overlap']['vertical']:.0%} planned, "
-                            f"{d['overlap']['horizontal_achieved']:.1%} / {d['overlap']['vertical_achieved']:.1%} "
+        ("standoff", f"{d.standoff_m:.3f} m"),
+        ("GSD", f"{d.gsd_mm:.4f} mm/px"),
+        ("footprint", f"{d.footprint_m[0]:.3f} x {d.footprint_m[1]:.3f} m"),
+        ("overlap (h / v)", f"{d.overlap['horizontal']:.0%} / {d.overlap['vertical']:.0%} planned, "
+                            f"{d.overlap['horizontal_achieved']:.1%} / {d.overlap['vertical_achieved']:.1%} "
                             "flown"),
     ]
-    if d["rotation_step_deg"] is not None:
-        rows.append(("rotation step", f"{d['rotation_step_deg']:.3f} deg needed, {d['column_spacing']:.3f} deg flown "
-                                      f"(flat approximation {d['rotation_step_flat_deg']:.3f} deg)"))
+    if d.rotation_step_deg is not None:
+        rows.append(("rotation step", f"{d.rotation_step_deg:.3f} deg needed, {d.column_spacing:.3f} deg flown "
+                                      f"(flat approximation {d.rotation_step_flat_deg:.3f} deg)"))
     else:
-        rows.append(("strip spacing", f"{d['column_spacing']:.3f} m"))
+        rows.append(("strip spacing", f"{d.column_spacing:.3f} m"))
     rows += [
-        ("vertical step", f"{d['vertical_step_m']:.4f} m"),
-        ("columns x rows", f"{d['columns']} x {d['rows']}"),
-        ("stops / images", f"{d['stops']} / {d['images']}"),
-        ("flight time", f"{d['flight_time_s'] / 60:.1f} min ({d['path_length_m']:.0f} m)"),
-        ("batteries", str(d["batteries"])),
+        ("vertical step", f"{d.vertical_step_m:.4f} m"),
+        ("columns x rows", f"{d.columns} x {d.rows}"),
+        ("stops / images", f"{d.stops} / {d.images}"),
+        ("flight time", f"{d.flight_time_s / 60:.1f} min ({d.path_length_m:.0f} m)"),
+        ("batteries", str(d.batteries)),
     ]
     return rows

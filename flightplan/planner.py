@@ -6,13 +6,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from flightplan import geometry
-from flightplan.camera import Camera
+from core.errors import UserError
 from flightplan.clearance import Obstacle, blocked_legs, obstacles_for, repair_leg, violated
-from flightplan.geodesy import enu_to_wgs84
-from flightplan.plan import Plan, Waypoint
+from flightplan.plan import DerivedFigures, Plan, Waypoint
 from flightplan.routes import Grid, Stop, box_grid, round_grid
-from flightplan.spec import BoxSpec, InspectionSpec, MissionSpec
+from flightplan.spec import InspectionSpec, MissionSpec
 from flightplan.timing import (
     Battery,
     battery_time_s,
@@ -21,7 +19,10 @@ from flightplan.timing import (
     total_time_s,
     usable_endurance_s,
 )
-from pipeline.errors import UserError
+from geometry import imaging
+from geometry.camera import Camera
+from geometry.geodesy import enu_to_wgs84
+from geometry.specs import BoxSpec
 
 
 def resolve_standoff_m(camera: Camera, mission: MissionSpec) -> float:
@@ -30,9 +31,9 @@ def resolve_standoff_m(camera: Camera, mission: MissionSpec) -> float:
         return mission.standoff_m
     assert mission.min_crack_width_mm is not None and mission.pixels_across_crack is not None
     return min(
-        geometry.standoff_for_crack_m(mission.min_crack_width_mm, mission.pixels_across_crack,
+        imaging.standoff_for_crack_m(mission.min_crack_width_mm, mission.pixels_across_crack,
                                       camera.pitch_x_mm, camera.focal_mm),
-        geometry.standoff_for_crack_m(mission.min_crack_width_mm, mission.pixels_across_crack,
+        imaging.standoff_for_crack_m(mission.min_crack_width_mm, mission.pixels_across_crack,
                                       camera.pitch_y_mm, camera.focal_y_mm or camera.focal_mm),
     )
 
@@ -124,23 +125,10 @@ def _route(stops: list[Stop], obstacles: list[Obstacle], burst: int) -> list[Way
     return waypoints
 
 
-def make_plan(spec: InspectionSpec, source: str = "spec") -> Plan:
-    """Plan the mission of ``spec``; a plan that cannot be flown is a :class:`UserError`.
-
-    ``source`` (the spec's file name) prefixes every message.
-    """
-    camera = spec.camera_model()
-    mission = spec.mission
-    standoff = resolve_standoff_m(camera, mission)
-    if standoff < mission.min_standoff_m:
-        raise UserError(f"{source}: mission.standoff_m: {standoff:.3f} m is under the safe minimum "
-                        f"min_standoff_m = {mission.min_standoff_m} m")
-    structure = spec.structure
-    grid: Grid = (box_grid if isinstance(structure, BoxSpec) else round_grid)(
-        structure, camera, mission, spec.region, standoff)
-
-    warnings: list[str] = []
-    obstacles = obstacles_for(structure, structure.keep_out, mission.min_standoff_m)
+def _flyable_route(grid: Grid, obstacles: list, mission: MissionSpec, source: str,
+                   warnings: list[str]) -> tuple[list[Waypoint], float]:
+    """The grid's stops outside the keep-outs, raised to the floor, routed; checked against the ceiling.
+    Returns the waypoints and the route's highest point (m above ground); what was changed is warned."""
     stops, dropped = _drop_stops_in_keep_outs(grid.stops, obstacles)
     if dropped:
         warnings.append(f"{dropped} stops fall inside keep-out volumes and were dropped: "
@@ -155,7 +143,6 @@ def make_plan(spec: InspectionSpec, source: str = "spec") -> Plan:
         waypoints = _route(stops, obstacles, mission.burst)
     except ValueError as err:
         raise UserError(f"{source}: {err}") from err
-
     top = max(wp.z for wp in waypoints)
     if top > mission.max_alt_agl_m:
         message = (f"the route reaches {top:.1f} m above ground, over the ceiling max_alt_agl_m = "
@@ -164,14 +151,17 @@ def make_plan(spec: InspectionSpec, source: str = "spec") -> Plan:
             raise UserError(f"{source}: mission.max_alt_agl_m: {message} (set allow_above_ceiling: true "
                             "only with the authority's permission)")
         warnings.append(message)
+    return waypoints, top
 
-    first = waypoints[0]
-    home = np.array([*(mission.home_m or (first.x, first.y)), 0.0])
+
+def _batteries(waypoints: list[Waypoint], home: np.ndarray, obstacles: list, mission: MissionSpec, source: str,
+               warnings: list[str]) -> tuple[list[Waypoint], list]:
+    """The route split into missions of one battery each, with the legs from and to home."""
     positions = np.array([[wp.x, wp.y, wp.z] for wp in waypoints])
     work = [stop_work_s(wp.shots, mission.hover_s, mission.shot_interval_s) for wp in waypoints]
+    usable = usable_endurance_s(mission.battery_min, mission.battery_reserve)
     try:
-        batteries = split_batteries(positions, work, home, mission.speed_m_s,
-                                    usable_endurance_s(mission.battery_min, mission.battery_reserve),
+        batteries = split_batteries(positions, work, home, mission.speed_m_s, usable,
                                     access_m=lambda point: _path_length_m(
                                         home, [*_access_path(home, point, obstacles), point]))
     except ValueError as err:
@@ -180,44 +170,71 @@ def make_plan(spec: InspectionSpec, source: str = "spec") -> Plan:
         waypoints, batteries = _with_access_legs(waypoints, batteries, home, obstacles, mission)
     except ValueError as err:
         raise UserError(f"{source}: mission.home_m: {err}") from err
-    usable = usable_endurance_s(mission.battery_min, mission.battery_reserve)
     if usable is not None and any(b.flight_time_s > usable for b in batteries):
         warnings.append("a detour around the structure makes a battery exceed its usable endurance")
-    positions = np.array([[wp.x, wp.y, wp.z] for wp in waypoints])
+    return waypoints, batteries
 
-    reference = structure.reference.model_dump(exclude_none=True) if structure.reference else None
-    if reference is not None:
-        geodetic = enu_to_wgs84(reference, positions)
-        for wp, (lat, lon, alt) in zip(waypoints, geodetic, strict=True):
-            wp.lat, wp.lon, wp.alt_m = float(lat), float(lon), float(alt)
 
+def _georeference(waypoints: list[Waypoint], reference: dict[str, float]) -> None:
+    """Give every waypoint its WGS84 position (lat, lon, ellipsoidal alt_m)."""
+    geodetic = enu_to_wgs84(reference, np.array([[wp.x, wp.y, wp.z] for wp in waypoints]))
+    for wp, (lat, lon, alt) in zip(waypoints, geodetic, strict=True):
+        wp.lat, wp.lon, wp.alt_m = float(lat), float(lon), float(alt)
+
+
+def _derived_figures(camera: Camera, mission: MissionSpec, grid: Grid, standoff: float, waypoints: list[Waypoint],
+                     batteries: list, top: float) -> DerivedFigures:
+    """The plan's figures: resolution, footprint, overlaps, steps, counts, route length and time."""
     shooting = [wp for wp in waypoints if wp.shots > 0]
-    footprint = list(camera.footprint_m(standoff))
-    derived = {
-        "standoff_m": standoff,
-        "gsd_mm": geometry.gsd_mm(camera.pitch_x_mm, standoff, camera.focal_mm),
-        "gsd_y_mm": geometry.gsd_mm(camera.pitch_y_mm, standoff, camera.focal_y_mm or camera.focal_mm),
-        "footprint_m": footprint,
-        "overlap": {"horizontal": mission.overlap, "vertical": mission.vertical_overlap,
-                    "horizontal_achieved": grid.horizontal_overlap_achieved,
-                    "vertical_achieved": grid.vertical_overlap_achieved},
-        "rotation_step_deg": grid.rotation_step_deg,
-        "rotation_step_flat_deg": grid.rotation_step_flat_deg,
-        "column_spacing": grid.column_spacing,
-        "vertical_step_m": grid.row_spacing_m,
-        "columns": grid.columns,
-        "corner_columns": grid.corner_columns,
-        "rows": grid.rows,
-        "stops": len(shooting),
-        "images": len(shooting) * mission.burst,
-        "transit_points": len(waypoints) - len(shooting),
-        "path_length_m": float(sum(b.distance_m for b in batteries)),
-        "flight_time_s": total_time_s(batteries),
-        "batteries": len(batteries),
-        "battery_plan": [{"battery": b.number, "waypoints": b.last - b.first + 1,
-                          "flight_time_s": b.flight_time_s} for b in batteries],
-        "max_alt_agl_m": top,
-    }
+    return DerivedFigures(
+        standoff_m=standoff,
+        gsd_mm=imaging.gsd_mm(camera.pitch_x_mm, standoff, camera.focal_mm),
+        gsd_y_mm=imaging.gsd_mm(camera.pitch_y_mm, standoff, camera.focal_y_mm or camera.focal_mm),
+        footprint_m=list(camera.footprint_m(standoff)),
+        overlap={"horizontal": mission.overlap, "vertical": mission.vertical_overlap,
+                 "horizontal_achieved": grid.horizontal_overlap_achieved,
+                 "vertical_achieved": grid.vertical_overlap_achieved},
+        rotation_step_deg=grid.rotation_step_deg,
+        rotation_step_flat_deg=grid.rotation_step_flat_deg,
+        column_spacing=grid.column_spacing,
+        vertical_step_m=grid.row_spacing_m,
+        columns=grid.columns,
+        corner_columns=grid.corner_columns,
+        rows=grid.rows,
+        stops=len(shooting),
+        images=len(shooting) * mission.burst,
+        transit_points=len(waypoints) - len(shooting),
+        path_length_m=float(sum(b.distance_m for b in batteries)),
+        flight_time_s=total_time_s(batteries),
+        batteries=len(batteries),
+        battery_plan=[{"battery": b.number, "waypoints": b.last - b.first + 1, "flight_time_s": b.flight_time_s}
+                      for b in batteries],
+        max_alt_agl_m=top,
+    )
+
+
+def make_plan(spec: InspectionSpec, source: str = "spec") -> Plan:
+    """Plan the mission of ``spec``; a plan that cannot be flown is a :class:`UserError`.
+
+    ``source`` (the spec's file name) prefixes every message.
+    """
+    camera = spec.camera_model()
+    mission = spec.mission
+    standoff = resolve_standoff_m(camera, mission)
+    if standoff < mission.min_standoff_m:
+        raise UserError(f"{source}: mission.standoff_m: {standoff:.3f} m is under the safe minimum "
+                        f"min_standoff_m = {mission.min_standoff_m} m")
+    structure = spec.structure
+    grid: Grid = (box_grid if isinstance(structure, BoxSpec) else round_grid)(
+        structure, camera, mission, spec.region, standoff)
+    warnings: list[str] = []
+    obstacles = obstacles_for(structure, structure.keep_out, mission.min_standoff_m)
+    waypoints, top = _flyable_route(grid, obstacles, mission, source, warnings)
+    home = np.array([*(mission.home_m or (waypoints[0].x, waypoints[0].y)), 0.0])
+    waypoints, batteries = _batteries(waypoints, home, obstacles, mission, source, warnings)
+    if structure.reference is not None:
+        _georeference(waypoints, structure.reference.model_dump(exclude_none=True))
+    derived = _derived_figures(camera, mission, grid, standoff, waypoints, batteries, top)
     return Plan(
         structure=structure.model_dump(mode="json", exclude_none=True),
         camera=camera,

@@ -3,7 +3,7 @@
 Left: a 3D view of the structure (and keep-outs), the route coloured by battery, stops and
 transit points, and a short tick along each camera's viewing direction. Right: the surface
 unrolled (azimuth x height on a round structure; faces side by side, left to right seen from
-outside, on a box) with each image's footprint (``plan.derived['footprint_m']``) and, per
+outside, on a box) with each image's footprint (``plan.derived.footprint_m``) and, per
 surface point, how many stops' images see it. Visibility is exact for these convex shapes: a
 point is seen when it projects inside the pinhole frame and its outward normal faces the camera.
 
@@ -28,11 +28,12 @@ from mpl_toolkits.mplot3d import Axes3D
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 from pydantic import TypeAdapter
 
-from flightplan import geometry
-from flightplan.camera import Camera
+from core.atomic import write_bytes_atomic
 from flightplan.plan import Plan, Waypoint
-from flightplan.spec import BoxSpec, KeepOut, StructureSpec
-from flightplan.structures import (
+from geometry import imaging
+from geometry.camera import Camera
+from geometry.specs import BoxSpec, KeepOut, StructureSpec
+from geometry.structures import (
     FACES,
     RoundSpec,
     cone_half_angle,
@@ -44,7 +45,6 @@ from flightplan.structures import (
     round_normal,
     round_point,
 )
-from pipeline.atomic import write_bytes_atomic
 
 # Faces in unrolling order: u runs left to right seen from outside, i.e. anticlockwise from
 # above, so the right edge of each face is the left edge of the next (flightplan.routes.WALK).
@@ -168,7 +168,7 @@ def _height_window(plan: Plan, spec_height: float, footprint_h: float) -> tuple[
 
 
 def _unroll_round(spec: RoundSpec, plan: Plan, cameras: int) -> Unrolled:
-    footprint_w, footprint_h = (float(v) for v in plan.derived["footprint_m"])
+    footprint_w, footprint_h = (float(v) for v in plan.derived.footprint_m)
     a0, a1 = plan.region.get("azimuth_deg") or (0.0, 360.0)
     if a1 - a0 >= 360.0 - 1e-9:
         lo, hi = a0, a0 + 360.0
@@ -189,7 +189,7 @@ def _unroll_round(spec: RoundSpec, plan: Plan, cameras: int) -> Unrolled:
 
 
 def _unroll_box(spec: BoxSpec, plan: Plan, cameras: int) -> Unrolled:
-    _, footprint_h = (float(v) for v in plan.derived["footprint_m"])
+    _, footprint_h = (float(v) for v in plan.derived.footprint_m)
     widths = [face_width_m(spec, face) for face in UNROLL]
     offsets = np.concatenate([[0.0], np.cumsum(widths)])
     z0, z1 = _height_window(plan, spec.height_m, footprint_h)
@@ -222,16 +222,16 @@ def _target_of(wp: Waypoint, forward: np.ndarray, standoff: float) -> np.ndarray
 
 def _footprints_round(spec: RoundSpec, plan: Plan, targets: np.ndarray, window: tuple[float, float]) -> np.ndarray:
     """Footprint rectangles (N, 4, 2) in azimuth x height: the exact arc (geometry) x footprint height."""
-    footprint_h = float(plan.derived["footprint_m"][1])
-    standoff = float(plan.derived["standoff_m"])
+    footprint_h = float(plan.derived.footprint_m[1])
+    standoff = float(plan.derived.standoff_m)
     beta = cone_half_angle(spec)
     half_fov_x = plan.camera.half_fov_x_rad
     lo = window[0]
     boxes = []
     for x, y, z in targets:
         azimuth = (math.degrees(math.atan2(x, y)) - lo) % 360.0 + lo
-        radius = geometry.circumferential_radius_of_curvature_m(float(radius_at(spec, z)), beta)
-        half = math.degrees(geometry.circle_coverage_half_angle_rad(radius, standoff, half_fov_x))
+        radius = imaging.circumferential_radius_of_curvature_m(float(radius_at(spec, z)), beta)
+        half = math.degrees(imaging.circle_coverage_half_angle_rad(radius, standoff, half_fov_x))
         half_h = footprint_h * math.cos(beta) / 2.0
         boxes.append([(azimuth - half, z - half_h), (azimuth + half, z - half_h),
                       (azimuth + half, z + half_h), (azimuth - half, z + half_h)])
@@ -240,7 +240,7 @@ def _footprints_round(spec: RoundSpec, plan: Plan, targets: np.ndarray, window: 
 
 def _footprints_box(spec: BoxSpec, plan: Plan, targets: np.ndarray) -> np.ndarray:
     """Footprint rectangles (N, 4, 2) along the unrolled faces, centred on each target."""
-    footprint_w, footprint_h = (float(v) for v in plan.derived["footprint_m"])
+    footprint_w, footprint_h = (float(v) for v in plan.derived.footprint_m)
     offsets = np.concatenate([[0.0], np.cumsum([face_width_m(spec, face) for face in UNROLL])])
     region_faces = plan.region.get("faces") or list(FACES)
     boxes = []
@@ -315,7 +315,7 @@ def _draw_route_3d(ax: Axes3D, plan: Plan, spec: RoundSpec | BoxSpec, keep_outs:
             ax.scatter(*positions[shooting].T, color=colours[battery], s=6, depthshade=False)
         if transit:
             ax.scatter(*positions[transit].T, color=colours[battery], s=10, marker="x", depthshade=False)
-    standoff = float(plan.derived.get("standoff_m", 1.0))
+    standoff = float(plan.derived.standoff_m)
     forward, _, _ = viewing_directions(waypoints)
     picked = slice(None, None, _every(len(waypoints), MAX_TICKS))
     segments = np.stack([positions[picked], positions[picked] + 0.5 * standoff * forward[picked]], axis=1)
@@ -393,7 +393,7 @@ def _draw_coverage(ax: Axes, fig: Figure, plan: Plan, spec: RoundSpec | BoxSpec)
     bar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.02, ticks=range(0, peak + 1, max(1, peak // 10)))
     bar.set_label("images seeing the point (one per stop; grey: none)")
 
-    standoff = float(plan.derived.get("standoff_m", 1.0))
+    standoff = float(plan.derived.standoff_m)
     picked = shooting[::_every(len(shooting), MAX_TICKS)]
     forward, _, _ = viewing_directions(picked)
     targets = np.array([_target_of(wp, forward[i], standoff) for i, wp in enumerate(picked)]).reshape(-1, 3)
@@ -430,12 +430,12 @@ def _coverage_summary(counts: np.ndarray, unrolled: Unrolled) -> str:
 
 def _title(plan: Plan) -> str:
     d = plan.derived
-    batteries = int(d.get("batteries", 1))
+    batteries = d.batteries
     return (f"{plan.structure.get('type', '?')} {plan.structure.get('height_m', '?')} m  |  "
-            f"standoff {float(d.get('standoff_m', float('nan'))):.2f} m, GSD {float(d.get('gsd_mm', float('nan'))):.2f}"
-            f" mm/px  |  {d.get('stops', '?')} stops, {d.get('images', '?')} images, "
+            f"standoff {d.standoff_m:.2f} m, GSD {d.gsd_mm:.2f}"
+            f" mm/px  |  {d.stops} stops, {d.images} images, "
             f"{len(plan.waypoints)} waypoints, {batteries} {'battery' if batteries == 1 else 'batteries'}, "
-            f"{float(d.get('flight_time_s', 0.0)) / 60:.1f} min")
+            f"{d.flight_time_s / 60:.1f} min")
 
 
 def plan_figure(plan: Plan) -> Figure:

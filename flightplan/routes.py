@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightplan import geometry
-from flightplan.camera import Camera
-from flightplan.spec import BoxSpec, MissionSpec, RegionSpec
-from flightplan.structures import (
+from flightplan.spec import MissionSpec, RegionSpec
+from geometry import imaging
+from geometry.camera import Camera
+from geometry.specs import BoxSpec
+from geometry.structures import (
     RoundSpec,
     cone_half_angle,
     face_normal,
@@ -68,7 +69,7 @@ def evenly(start: float, end: float, count: int) -> np.ndarray:
 
 def _rows(region: RegionSpec, height_m: float, vertical_step: float) -> tuple[np.ndarray, float]:
     h0, h1 = region.height_m or (0.0, height_m)
-    count = geometry.count_steps(h1 - h0, vertical_step)
+    count = imaging.count_steps(h1 - h0, vertical_step)
     heights = evenly(h0, h1, count)
     spacing = (h1 - h0) / (count - 1) if count > 1 else 0.0
     return heights, spacing
@@ -94,12 +95,12 @@ def round_grid(spec: RoundSpec, camera: Camera, mission: MissionSpec, region: Re
     beta = cone_half_angle(spec)
     h0, h1 = region.height_m or (0.0, spec.height_m)
     widest = max(radius_at(spec, h0), radius_at(spec, h1))
-    curvature_radius = geometry.circumferential_radius_of_curvature_m(widest, beta)
-    step_deg = geometry.rotation_step_deg(curvature_radius, standoff_m, camera.half_fov_x_rad, mission.overlap)
+    curvature_radius = imaging.circumferential_radius_of_curvature_m(widest, beta)
+    step_deg = imaging.rotation_step_deg(curvature_radius, standoff_m, camera.half_fov_x_rad, mission.overlap)
     footprint_w, footprint_h = camera.footprint_m(standoff_m)
-    flat_deg = geometry.flat_rotation_step_deg(footprint_w, curvature_radius, mission.overlap)
+    flat_deg = imaging.flat_rotation_step_deg(footprint_w, curvature_radius, mission.overlap)
     # Along the generator the footprint is footprint_h; in height that is footprint_h cos(beta).
-    vertical = geometry.vertical_step_m(footprint_h, mission.vertical_overlap) * math.cos(beta)
+    vertical = imaging.vertical_step_m(footprint_h, mission.vertical_overlap) * math.cos(beta)
 
     a0, a1 = region.azimuth_deg or (0.0, 360.0)
     span = a1 - a0
@@ -108,12 +109,12 @@ def round_grid(spec: RoundSpec, camera: Camera, mission: MissionSpec, region: Re
         azimuths = a0 + np.arange(count) * (360.0 / count)
         spacing = 360.0 / count
     else:
-        count = geometry.count_steps(span, step_deg)
+        count = imaging.count_steps(span, step_deg)
         azimuths = evenly(a0, a1, count)
         spacing = span / (count - 1) if count > 1 else 0.0
     heights, row_spacing = _rows(region, spec.height_m, vertical)
 
-    pitch = geometry.normal_gimbal_pitch_deg(beta)
+    pitch = imaging.normal_gimbal_pitch_deg(beta)
     columns = []
     for column, azimuth in enumerate(azimuths):
         targets = round_point(spec, np.full_like(heights, azimuth), heights)
@@ -121,7 +122,7 @@ def round_grid(spec: RoundSpec, camera: Camera, mission: MissionSpec, region: Re
         heading = (azimuth + 180.0) % 360.0
         columns.append([Stop(positions[row], targets[row], heading, pitch, column, row) for row in range(len(heights))])
 
-    theta_deg = math.degrees(geometry.circle_coverage_half_angle_rad(curvature_radius, standoff_m,
+    theta_deg = math.degrees(imaging.circle_coverage_half_angle_rad(curvature_radius, standoff_m,
                                                                      camera.half_fov_x_rad))
     return Grid(
         stops=_order(columns, mission.scheme),
@@ -160,8 +161,8 @@ def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: Region
     (seed 002 flies round towers only; this is our extension for piers).
     """
     footprint_w, footprint_h = camera.footprint_m(standoff_m)
-    horizontal = geometry.vertical_step_m(footprint_w, mission.overlap)  # same (1 - overlap) x extent rule
-    vertical = geometry.vertical_step_m(footprint_h, mission.vertical_overlap)
+    horizontal = imaging.vertical_step_m(footprint_w, mission.overlap)  # same (1 - overlap) x extent rule
+    vertical = imaging.vertical_step_m(footprint_h, mission.vertical_overlap)
     heights, row_spacing = _rows(region, spec.height_m, vertical)
     faces = _walk_faces(region)
 
@@ -170,7 +171,7 @@ def box_grid(spec: BoxSpec, camera: Camera, mission: MissionSpec, region: Region
     corner_columns = 0
     for position, face in enumerate(faces):
         width = face_width_m(spec, face)
-        count = geometry.count_steps(width, horizontal)
+        count = imaging.count_steps(width, horizontal)
         spacings.append(width / (count - 1) if count > 1 else 0.0)
         normal = face_normal(spec, face)
         heading = heading_towards_deg(-normal[:2])

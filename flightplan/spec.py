@@ -11,111 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from flightplan.camera import PRESETS, Camera
-from pipeline.yamlio import load_model
-
-PositiveFloat = Annotated[float, Field(gt=0)]
-Fraction = Annotated[float, Field(ge=0, lt=1)]
-
-
-class Strict(BaseModel):
-    """Base for every spec section: unknown keys are errors, values are not coerced from strings."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Reference(Strict):
-    """Geodetic position of the structure's base centre (WGS84, ellipsoidal height)."""
-
-    lat: Annotated[float, Field(ge=-90, le=90)]
-    lon: Annotated[float, Field(ge=-180, le=180)]
-    alt_m: float
-    geoid_height_m: float | None = None
-    """EGM96 undulation N at the site (AMSL = ellipsoidal - N); needed only for QGC's home altitude."""
-
-
-class KeepOut(Strict):
-    """A volume no route may enter: a vertical cylinder centred on ``centre_m`` (``height_m``
-    tall, half above and half below the centre) or a sphere (nacelle, blade sweep)."""
-
-    type: Literal["cylinder", "sphere"]
-    centre_m: tuple[float, float, float]
-    radius_m: PositiveFloat
-    height_m: PositiveFloat | None = None
-
-    @model_validator(mode="after")
-    def _cylinder_needs_height(self) -> KeepOut:
-        if self.type == "cylinder" and self.height_m is None:
-            raise ValueError("a cylinder keep-out needs height_m")
-        return self
-
-
-class _StructureBase(Strict):
-    height_m: PositiveFloat
-    reference: Reference | None = None
-    keep_out: list[KeepOut] = Field(default_factory=list)
-
-
-class CylinderSpec(_StructureBase):
-    """A round tower section of constant radius."""
-
-    type: Literal["cylinder"]
-    base_radius_m: PositiveFloat
-
-
-class FrustumSpec(_StructureBase):
-    """A tapered round tower: radius linear in height from base to top."""
-
-    type: Literal["frustum"]
-    base_radius_m: PositiveFloat
-    top_radius_m: PositiveFloat
-
-
-class BoxSpec(_StructureBase):
-    """A rectangular pier: ``width_m`` along x (east), ``depth_m`` along y (north), then rotated
-    clockwise seen from above by ``rotation_deg``."""
-
-    type: Literal["box"]
-    width_m: PositiveFloat
-    depth_m: PositiveFloat
-    rotation_deg: float = 0.0
-
-
-def _preset_fields(value: object) -> object:
-    """A preset name stands for that camera's numbers; anything else is validated as given."""
-    if not isinstance(value, str):
-        return value
-    if value not in PRESETS:
-        raise ValueError(f"unknown camera preset {value!r} (presets: {', '.join(PRESETS)})")
-    camera = PRESETS[value]
-    fields = {key: getattr(camera, key) for key in ("sensor_width_mm", "sensor_height_mm", "width_px",
-                                                    "height_px", "focal_mm", "name")}
-    return CameraSpec(**fields)
-
-
-StructureSpec = Annotated[CylinderSpec | FrustumSpec | BoxSpec, Field(discriminator="type")]
-
-
-class CameraSpec(Strict):
-    """A camera given by its numbers (a preset name is accepted in its place)."""
-
-    sensor_width_mm: PositiveFloat
-    sensor_height_mm: PositiveFloat
-    width_px: Annotated[int, Field(gt=0)]
-    height_px: Annotated[int, Field(gt=0)]
-    focal_mm: PositiveFloat
-    focal_y_mm: PositiveFloat | None = None
-    name: str = "custom"
-
-    def to_camera(self) -> Camera:
-        """The :class:`Camera` these numbers describe."""
-        return Camera(**self.model_dump())
-
-
-CameraField = Annotated[CameraSpec, BeforeValidator(_preset_fields)]
-"""A camera given by its numbers or by a preset name (``flightplan.camera.PRESETS``)."""
+from core.models import Strict
+from core.yamlio import load_model
+from geometry.camera import Camera
+from geometry.specs import CameraField, Fraction, PositiveFloat, StructureSpec, camera_from_preset
+from geometry.structures import FACES
 
 
 class MissionSpec(Strict):
@@ -216,9 +118,6 @@ def _check_point_forms(owner: str, points: list[list[float | str]]) -> None:
 
     Whether the point lies on the structure needs the structure; the simulator checks that.
     """
-    # Imported here because flightplan.structures imports this module.
-    from flightplan.structures import FACES
-
     for number, point in enumerate(points, start=1):
         numbers = [v for v in point if not isinstance(v, str)]
         names = [v for v in point if isinstance(v, str)]
@@ -290,7 +189,7 @@ class InspectionSpec(Strict):
     """The whole inspection spec; only ``structure`` is required."""
 
     structure: StructureSpec
-    camera: CameraField = Field(default_factory=lambda: _preset_fields("seed002_apsc_85mm"))
+    camera: CameraField = Field(default_factory=lambda: camera_from_preset("seed002_apsc_85mm"))
     mission: MissionSpec = Field(default_factory=lambda: MissionSpec(standoff_m=2.0))
     region: RegionSpec = Field(default_factory=RegionSpec)
     surface: SurfaceSpec = Field(default_factory=SurfaceSpec)

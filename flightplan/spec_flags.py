@@ -8,9 +8,9 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from core.errors import UserError
+from core.yamlio import format_validation_error, read_yaml
 from flightplan.spec import InspectionSpec
-from pipeline.errors import UserError
-from pipeline.yamlio import format_validation_error, read_yaml
 
 # flag -> (path in the spec, type, nargs, help); a bool flag takes no value and sets True
 FLAGS: dict[str, tuple[tuple[str, ...], type, int | str | None, str]] = {

@@ -1,3 +1,1 @@
-"""towerscan's house: job spec, workspace and manifest, stage runner, command line."""
-
-__version__ = "0.1.0"
+"""The pipeline: the job spec, the stage table with each stage's adapter, and the runner that wires them."""

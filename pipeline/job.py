@@ -12,19 +12,11 @@ from typing import Annotated, Any
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from flightplan.spec import CameraField, Strict, StructureSpec
-from pipeline.yamlio import load_model, read_yaml
-
-STAGE_NAMES = ("frames", "sfm", "dense", "mesh", "segmentation", "projection", "report")
-"""Every stage name of the contract, in chain order (used by ``stages:``, ``--rerun-from``, ``--until``)."""
-
-
-def _resolve(value: Path, info: ValidationInfo) -> Path:
-    base = (info.context or {}).get("base_dir", Path.cwd())
-    path = (Path(base) / value).resolve()
-    if not path.exists():
-        raise ValueError(f"{value} does not exist")
-    return path
+from core.models import Strict, existing_path
+from core.workspace import STAGE_NAMES
+from core.yamlio import load_model, read_yaml
+from geometry.specs import CameraField, StructureSpec
+from reports.spec import ReportSpec
 
 
 class Inputs(Strict):
@@ -42,13 +34,13 @@ class Inputs(Strict):
         if value is None:
             return None
         if isinstance(value, list):
-            return [_resolve(item, info) for item in value]
-        return _resolve(value, info)
+            return [existing_path(item, info) for item in value]
+        return existing_path(value, info)
 
     @field_validator("video", "flight_log", "srt", "gcp", mode="after")
     @classmethod
     def _file_exists(cls, value: Path | None, info: ValidationInfo) -> Path | None:
-        return None if value is None else _resolve(value, info)
+        return None if value is None else existing_path(value, info)
 
     @model_validator(mode="after")
     def _something_to_process(self) -> Inputs:
@@ -63,28 +55,6 @@ class Inputs(Strict):
         if self.images is None:
             return []
         return self.images if isinstance(self.images, list) else [self.images]
-
-
-class ReportSpec(Strict):
-    """Fields printed on the report's cover and the width classes of the condition rating."""
-
-    site: str | None = None
-    inspector: str | None = None
-    client: str | None = None
-    width_classes_mm: Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=1)] = [0.2, 0.3, 1.0]
-    previous: Path | None = None
-
-    @field_validator("width_classes_mm")
-    @classmethod
-    def _increasing(cls, value: list[float]) -> list[float]:
-        if any(b <= a for a, b in zip(value, value[1:], strict=False)):
-            raise ValueError("width classes must increase")
-        return value
-
-    @field_validator("previous", mode="after")
-    @classmethod
-    def _previous_exists(cls, value: Path | None, info: ValidationInfo) -> Path | None:
-        return None if value is None else _resolve(value, info)
 
 
 class JobSpec(Strict):

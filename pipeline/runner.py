@@ -26,24 +26,16 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from pipeline import __version__
-from pipeline.atomic import atomic_dir, remove_stale_temps, write_text_atomic
-from pipeline.errors import UserError
-from pipeline.job import STAGE_NAMES, JobSpec
-from pipeline.logs import stage_log
+from core import __version__
+from core.atomic import atomic_dir, remove_stale_temps, write_text_atomic
+from core.errors import StageFailed, UserError
+from core.logs import stage_log
+from core.threads import cpu_threads
+from core.workspace import STAGE_NAMES, Workspace, utc_now
+from pipeline.job import JobSpec
 from pipeline.stages import Stage, StageContext, chain
-from pipeline.threads import cpu_threads
-from pipeline.workspace import Workspace, utc_now
 
 log = logging.getLogger("towerscan.runner")
-
-
-class StageFailed(Exception):
-    """A stage raised; the manifest records it as failed with this message."""
-
-    def __init__(self, stage: str, message: str) -> None:
-        super().__init__(f"stage {stage} failed: {message}")
-        self.stage = stage
 
 
 def _walk_files(root: Path) -> Iterator[Path]:

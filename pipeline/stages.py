@@ -15,8 +15,8 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
-from pipeline.job import STAGE_NAMES, JobSpec
-from pipeline.workspace import Workspace
+from core.workspace import STAGE_NAMES, Workspace
+from pipeline.job import JobSpec
 
 
 @dataclass(frozen=True)

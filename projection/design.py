@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import FACES, box_face_index, box_frame_xy, cone_half_angle, face_normal
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import FACES, box_face_index, box_frame_xy, cone_half_angle, face_normal
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_json_atomic
-from pipeline.documents import read_document
+from core.atomic import write_json_atomic
+from core.documents import read_document
 
 EVALUATION_SCHEMA = "towerscan.evaluation/1"
 CRACKS_SCHEMA = "towerscan.cracks/1"
@@ -103,64 +103,72 @@ def _length_where_mm(crack: dict[str, Any], truth_lines: list[Polyline], min_wid
     return total * 1000.0
 
 
-def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: float | None = None) -> dict[str, Any]:
-    """The ``towerscan.evaluation/1`` document of ``detected`` against ``truth`` (both cracks documents)."""
-    gsd_mm = float(truth.get("gsd_mm") or detected.get("gsd_mm") or 0.0)
-    tolerance_m = (tolerance_mm if tolerance_mm is not None else max(5.0, 3.0 * gsd_mm)) / 1000.0
-    spacing_m = max(tolerance_m / 4.0, 1e-3)
-    truth_cracks = truth.get("cracks", [])
-    truth_lines = [crack_polylines(c) for c in truth_cracks]
-    owners: dict[int, list[int]] = {index: [] for index in range(len(truth_cracks))}
-    false_positives: list[str] = []
+@dataclass(frozen=True)
+class _Detection:
+    """A detected crack resampled for matching, and the true crack that owns it (None: a false crack)."""
+
+    crack: dict[str, Any]
+    points: np.ndarray
+    widths_mm: np.ndarray
+    owner: int | None
+
+
+def _match_detections(detected: dict[str, Any], truth_lines: list, tolerance_m: float,
+                      spacing_m: float) -> list[_Detection]:
+    """Each detection owned by the true crack that holds most of its points within the tolerance (at least half)."""
     detections = []
     for crack in detected.get("cracks", []):
         samples = [line.resampled(spacing_m) for line in crack_polylines(crack)]
         points = np.concatenate([s.points for s in samples])
         widths = np.concatenate([s.widths_mm for s in samples])
-        fractions = []
-        for lines in truth_lines:
-            distance, _ = nearest_on_polylines(points, lines)
-            fractions.append(float(np.mean(distance <= tolerance_m)))
+        fractions = [float(np.mean(nearest_on_polylines(points, lines)[0] <= tolerance_m)) for lines in truth_lines]
         owner = int(np.argmax(fractions)) if fractions and max(fractions) >= 0.5 else None
-        detections.append((crack, points, widths, owner))
-        if owner is None:
-            false_positives.append(str(crack["id"]))
-        else:
-            owners[owner].append(len(detections) - 1)
+        detections.append(_Detection(crack, points, widths, owner))
+    return detections
 
-    rows = []
-    length_errors, width_errors, localization = [], [], []
-    for index, crack in enumerate(truth_cracks):
-        mine = [detections[k] for k in owners[index]]
-        main = truth_lines[index]
-        true_length_mm = sum(line.length_m for line in main) * 1000.0
-        resolved_mm = sum(resolved_length_m(line, gsd_mm) for line in main) * 1000.0 if gsd_mm else true_length_mm
-        row: dict[str, Any] = {"truth_id": crack["id"], "detected_ids": [str(d[0]["id"]) for d in mine],
-                               "max_width_mm": crack["max_width_mm"], "length_mm": true_length_mm,
-                               "resolved_length_mm": resolved_mm,
-                               "resolvable": crack["max_width_mm"] >= gsd_mm}
-        if mine:
-            found_mm = float(sum(d[0]["length_mm"] for d in mine))
-            points = np.concatenate([d[1] for d in mine])
-            widths = np.concatenate([d[2] for d in mine])
-            distance, true_width = nearest_on_polylines(points, main)
-            row["detected_length_mm"] = found_mm
-            row["localization_mm"] = float(np.mean(distance)) * 1000.0
-            localization.append(row["localization_mm"])
-            if resolved_mm > 0:
-                # Compare like with like: the detected length where the true crack is at least 1 GSD wide.
-                found_resolved_mm = sum(_length_where_mm(d[0], main, gsd_mm) for d in mine)
-                row["detected_resolved_length_mm"] = found_resolved_mm
-                row["length_rel_err"] = abs(found_resolved_mm - resolved_mm) / resolved_mm
-                length_errors.append(row["length_rel_err"])
-            wide = true_width >= 2.0 * gsd_mm
-            if np.any(wide):
-                row["width_rel_err"] = float(np.mean(np.abs(widths[wide] - true_width[wide]) / true_width[wide]))
-                width_errors.append(row["width_rel_err"])
-        rows.append(row)
 
+def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm: float) -> dict[str, Any]:
+    """One true crack against the detections it owns: lengths, localisation, width error."""
+    true_length_mm = sum(line.length_m for line in main) * 1000.0
+    resolved_mm = sum(resolved_length_m(line, gsd_mm) for line in main) * 1000.0 if gsd_mm else true_length_mm
+    row: dict[str, Any] = {"truth_id": crack["id"], "detected_ids": [str(d.crack["id"]) for d in mine],
+                           "max_width_mm": crack["max_width_mm"], "length_mm": true_length_mm,
+                           "resolved_length_mm": resolved_mm,
+                           "resolvable": crack["max_width_mm"] >= gsd_mm}
+    if not mine:
+        return row
+    points = np.concatenate([d.points for d in mine])
+    widths = np.concatenate([d.widths_mm for d in mine])
+    distance, true_width = nearest_on_polylines(points, main)
+    row["detected_length_mm"] = float(sum(d.crack["length_mm"] for d in mine))
+    row["localization_mm"] = float(np.mean(distance)) * 1000.0
+    if resolved_mm > 0:
+        # Compare like with like: the detected length where the true crack is at least 1 GSD wide.
+        found_resolved_mm = sum(_length_where_mm(d.crack, main, gsd_mm) for d in mine)
+        row["detected_resolved_length_mm"] = found_resolved_mm
+        row["length_rel_err"] = abs(found_resolved_mm - resolved_mm) / resolved_mm
+    wide = true_width >= 2.0 * gsd_mm
+    if np.any(wide):
+        row["width_rel_err"] = float(np.mean(np.abs(widths[wide] - true_width[wide]) / true_width[wide]))
+    return row
+
+
+def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: float | None = None) -> dict[str, Any]:
+    """The ``towerscan.evaluation/1`` document of ``detected`` against ``truth`` (both cracks documents)."""
+    gsd_mm = float(truth.get("gsd_mm") or detected.get("gsd_mm") or 0.0)
+    tolerance_m = (tolerance_mm if tolerance_mm is not None else max(5.0, 3.0 * gsd_mm)) / 1000.0
+    truth_cracks = truth.get("cracks", [])
+    truth_lines = [crack_polylines(c) for c in truth_cracks]
+    detections = _match_detections(detected, truth_lines, tolerance_m, max(tolerance_m / 4.0, 1e-3))
+    false_positives = [str(d.crack["id"]) for d in detections if d.owner is None]
+    rows = [_truth_row(crack, truth_lines[index], [d for d in detections if d.owner == index], gsd_mm)
+            for index, crack in enumerate(truth_cracks)]
     resolvable = [row for row in rows if row["resolvable"]]
-    mean = lambda values: float(np.mean(values)) if values else None  # noqa: E731
+
+    def mean(key: str) -> float | None:
+        values = [row[key] for row in rows if key in row]
+        return float(np.mean(values)) if values else None
+
     return {
         "schema": EVALUATION_SCHEMA,
         "tolerance_mm": tolerance_m * 1000.0,
@@ -172,9 +180,9 @@ def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: floa
         # As recall: a crack narrower than a pixel is found in stretches, and may be found twice.
         "duplicates_resolvable": sum(max(0, len(r["detected_ids"]) - 1) for r in resolvable),
         "false_positives": false_positives,
-        "length_rel_err_mean": mean(length_errors),
-        "width_rel_err_mean": mean(width_errors),
-        "localization_mm_mean": mean(localization),
+        "length_rel_err_mean": mean("length_rel_err"),
+        "width_rel_err_mean": mean("width_rel_err"),
+        "localization_mm_mean": mean("localization_mm"),
         "cracks": rows,
     }
 

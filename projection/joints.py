@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import radius_at
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import radius_at
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 

@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from flightplan.sim.chart import chart_for
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import box_face_index
+from geometry.chart import chart_for
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import box_face_index
 from projection.merge import MergedCrack, arc_length_m
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec

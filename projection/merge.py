@@ -29,7 +29,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from pipeline.stats import mad_sigma
+from core.stats import mad_sigma
 from projection.pieces import Piece
 
 GAP_CONE_DEG = 30.0

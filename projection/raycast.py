@@ -192,43 +192,7 @@ class Undistortion:
         step_u = step_v = np.zeros_like(u)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             for i in range(self.iterations if iterations is None else iterations):
-                uu, uv, vv = u * u, u * v, v * v
-                r2 = uu + vv
-                one_radial = k2 * r2
-                one_radial += k1
-                one_radial *= r2
-                one_radial += 1.0                       # 1 + k1 r^2 + k2 r^4
-                slope = (4.0 * k2) * r2
-                slope += 2.0 * k1                       # d(radial)/du = u slope, d(radial)/dv = v slope
-                f_u = u * one_radial
-                f_u += (2.0 * p1) * uv
-                f_u += p2 * (r2 + 2.0 * uu)
-                f_u -= u0                               # residual x + D(x) - u0
-                f_v = v * one_radial
-                f_v += (2.0 * p2) * uv
-                f_v += p1 * (r2 + 2.0 * vv)
-                f_v -= v0
-                tangential = (2.0 * p1) * v
-                tangential += (2.0 * p2) * u            # shared by both diagonal terms
-                j_uu = uu * slope
-                j_uu += one_radial
-                j_uu += tangential
-                j_uu += (4.0 * p2) * u
-                j_vv = vv * slope
-                j_vv += one_radial
-                j_vv += tangential
-                j_vv += (4.0 * p1) * v
-                j_uv = uv * slope
-                j_uv += (2.0 * p1) * u
-                j_uv += (2.0 * p2) * v                  # the Jacobian is symmetric for this model
-                det = j_uu * j_vv
-                det -= j_uv * j_uv
-                step_u = j_vv * f_u
-                step_u -= j_uv * f_v
-                step_u /= det
-                step_v = j_uu * f_v
-                step_v -= j_uv * f_u
-                step_v /= det
+                step_u, step_v, r2 = _tangential_newton_step(u, v, u0, v0, k1, k2, p1, p2)
                 size2 = step_u * step_u
                 size2 += step_v * step_v
                 if not float(size2.max(initial=0.0)) <= 0.01:
@@ -243,6 +207,51 @@ class Undistortion:
                     np.hypot(step_u, step_v, out=sizes[i])
             unsettled = ~(np.hypot(step_u, step_v) <= NEWTON_SETTLED)
         return u, v, unsettled
+
+
+def _tangential_newton_step(u: np.ndarray, v: np.ndarray, u0: np.ndarray, v0: np.ndarray, k1: float, k2: float,
+                            p1: float, p2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Newton step of the OPENCV undistortion (see ``Undistortion._tangential``): (step_u, step_v, r^2).
+
+    In-place arithmetic throughout: the arrays are the whole image's pixels."""
+    uu, uv, vv = u * u, u * v, v * v
+    r2 = uu + vv
+    one_radial = k2 * r2
+    one_radial += k1
+    one_radial *= r2
+    one_radial += 1.0                       # 1 + k1 r^2 + k2 r^4
+    slope = (4.0 * k2) * r2
+    slope += 2.0 * k1                       # d(radial)/du = u slope, d(radial)/dv = v slope
+    f_u = u * one_radial
+    f_u += (2.0 * p1) * uv
+    f_u += p2 * (r2 + 2.0 * uu)
+    f_u -= u0                               # residual x + D(x) - u0
+    f_v = v * one_radial
+    f_v += (2.0 * p2) * uv
+    f_v += p1 * (r2 + 2.0 * vv)
+    f_v -= v0
+    tangential = (2.0 * p1) * v
+    tangential += (2.0 * p2) * u            # shared by both diagonal terms
+    j_uu = uu * slope
+    j_uu += one_radial
+    j_uu += tangential
+    j_uu += (4.0 * p2) * u
+    j_vv = vv * slope
+    j_vv += one_radial
+    j_vv += tangential
+    j_vv += (4.0 * p1) * v
+    j_uv = uv * slope
+    j_uv += (2.0 * p1) * u
+    j_uv += (2.0 * p2) * v                  # the Jacobian is symmetric for this model
+    det = j_uu * j_vv
+    det -= j_uv * j_uv
+    step_u = j_vv * f_u
+    step_u -= j_uv * f_v
+    step_u /= det
+    step_v = j_uu * f_v
+    step_v -= j_uv * f_u
+    step_v /= det
+    return step_u, step_v, r2
 
 
 @lru_cache(maxsize=64)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -22,11 +23,10 @@ import trimesh
 from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from pipeline.atomic import write_json_atomic
-from pipeline.errors import UserError
-from pipeline.stages import Stage, StageContext, register
-from pipeline.workspace import Workspace
+from core.atomic import write_json_atomic
+from core.errors import UserError
+from core.workspace import CRACKS_JSON, STATS_JSON
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
 from projection.joints import JointFilter, is_joint
 from projection.measure import crack_record
@@ -191,6 +191,42 @@ def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, polylines: list[
     return seen
 
 
+def _merge(pieces: list, structure: CylinderSpec | FrustumSpec | BoxSpec | None, reject: Callable | None,
+           options: ProjectionOptions, gsd_m: float) -> tuple[list, list, dict[str, list]]:
+    """Merge the placed pieces across images; (merged, kept longest first, the dropped by reason)."""
+    collinear = CollinearRule(options.collinear_gap_ratio, options.collinear_max_gap_gsd * gsd_m,
+                              options.collinear_angle_deg, options.link_gsd * gsd_m, options.gap_gsd * gsd_m)
+    merged = merge_pieces(pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
+                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m,
+                          collinear if options.collinear_gap_ratio > 0 else None)
+    # Joints assembled from short pieces only show as a line after the merge: test again.
+    lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
+    band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
+    edges = [m for m in merged if along_box_edge(structure, m.main, band_m)]
+    rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
+    short = [m for m in merged if m.length_m * 1000.0 < options.min_length_mm]
+    rejected |= {id(m) for m in short}
+    kept = sorted((m for m in merged if id(m) not in rejected), key=lambda m: -m.length_m)
+    return merged, kept, {"lines": lines, "edges": edges, "short": short}
+
+
+def _measure(kept: list, sightings: Any, views: dict[str, PosedCamera], caster: MeshCaster,
+             structure: CylinderSpec | FrustumSpec | BoxSpec | None, gsd_mm: float,
+             options: ProjectionOptions) -> tuple[list[dict], list[dict], list[dict]]:
+    """The kept cracks measured, with the images that found and see them; (measured, not stubby, confirmed)."""
+    gsd_m = gsd_mm / 1000.0
+    lines_of = [[m.main, *(b for b, _ in m.branches)] for m in kept]
+    found_by = finders([np.concatenate(lines) for lines in lines_of], sightings,
+                       options.duplicate_tolerance_gsd * gsd_m)
+    measured = [crack_record("", replace(crack, images=sorted({*crack.images, *found})), structure, gsd_mm,
+                             _seen_in(views, caster, lines, gsd_m))
+                for crack, found, lines in zip(kept, found_by, lines_of, strict=True)]
+    records = [record for record in measured
+               if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
+    confirmed = [record for record in records if not _unconfirmed(record, gsd_mm, options)]
+    return measured, records, confirmed
+
+
 def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir: Path,
                    structure: CylinderSpec | FrustumSpec | BoxSpec | None = None,
                    options: ProjectionOptions | None = None, origin: dict | None = None) -> list[Path]:
@@ -217,30 +253,9 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
-    collinear = CollinearRule(options.collinear_gap_ratio, options.collinear_max_gap_gsd * gsd_m,
-                              options.collinear_angle_deg, options.link_gsd * gsd_m, options.gap_gsd * gsd_m)
-    merged = merge_pieces(cracks_only, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
-                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m,
-                          collinear if options.collinear_gap_ratio > 0 else None)
-    # Joints assembled from short pieces only show as a line after the merge: test again.
-    lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
-    band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
-    edges = [m for m in merged if along_box_edge(structure, m.main, band_m)]
-    rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
-    short = [m for m in merged if m.length_m * 1000.0 < options.min_length_mm]
-    rejected |= {id(m) for m in short}
-    kept = [m for m in merged if id(m) not in rejected]
+    merged, kept, dropped = _merge(cracks_only, structure, reject, options, gsd_m)
     timings["merge"] = time.perf_counter() - merge_begin
-    kept = sorted(kept, key=lambda m: -m.length_m)
-    lines_of = [[m.main, *(b for b, _ in m.branches)] for m in kept]
-    found_by = finders([np.concatenate(lines) for lines in lines_of], sightings,
-                       options.duplicate_tolerance_gsd * gsd_m)
-    measured = [crack_record("", replace(crack, images=sorted({*crack.images, *found})), structure, gsd_mm,
-                             _seen_in(views, caster, lines, gsd_m))
-                for crack, found, lines in zip(kept, found_by, lines_of, strict=True)]
-    records = [record for record in measured
-               if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
-    confirmed = [record for record in records if not _unconfirmed(record, gsd_mm, options)]
+    measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options)
     for number, record in enumerate(confirmed, start=1):
         record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
@@ -250,17 +265,17 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,
              "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
-             "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(lines),
+             "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(dropped["lines"]),
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
              "collinear_bridges": sum(len(m.bridges) for m in merged),
-             "edge_lines_rejected": len(edges),
-             "dropped_short": len(short),
+             "edge_lines_rejected": len(dropped["edges"]),
+             "dropped_short": len(dropped["short"]),
              "dropped_stubby": len(measured) - len(records),
              "dropped_unconfirmed": len(records) - len(confirmed),
              "cracks": len(confirmed), "gsd_mm": gsd_mm,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
-    return [write_json_atomic(out_dir / "cracks.json", document), write_json_atomic(out_dir / "stats.json", stats)]
+    return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]
 
 
 def _unconfirmed(record: dict, gsd_mm: float, options: ProjectionOptions) -> bool:
@@ -273,27 +288,9 @@ def _unconfirmed(record: dict, gsd_mm: float, options: ProjectionOptions) -> boo
 
 def mesh_file(mesh_dir: Path) -> Path:
     """The mesh the mesh stage wrote (named in its stats.json), or ``mesh.ply``."""
-    stats = mesh_dir / "stats.json"
+    stats = mesh_dir / STATS_JSON
     if stats.exists():
         name = json.loads(stats.read_text(encoding="utf-8")).get("mesh_file")
         if name:
             return mesh_dir / name
     return mesh_dir / "mesh.ply"
-
-
-def _origin(workspace: Workspace) -> dict | None:
-    stats = workspace.stage_dir("sfm") / "stats.json"
-    if stats.exists():
-        return json.loads(stats.read_text(encoding="utf-8")).get("origin")
-    return None
-
-
-def run(ctx: StageContext) -> list[Path]:
-    """The projection stage of the chain."""
-    ws = ctx.workspace
-    return project_cracks(ws.stage_dir("sfm") / "model", mesh_file(ws.stage_dir("mesh")),
-                          ws.stage_dir("segmentation"), ctx.out_dir, ctx.job.structure, ctx.options, _origin(ws))
-
-
-PROJECTION_STAGE = register(Stage("projection", ProjectionOptions, run, reads_inputs=False,
-                                  needs=("sfm", "mesh", "segmentation")))

@@ -11,7 +11,7 @@ verified geometries, no descriptors: :func:`write_chunk_database`), because COLM
 database read-write and writes its schema on opening: two bands opening the shared one at
 once failed with "database is locked" (COLMAP's own comment: a database must not be opened
 by several processes at once). The bands are then mapped alone (:func:`map_chunk`), as
-processes here or Ray tasks on a cluster (:func:`pipeline.fanout.fan_out`).
+processes here or Ray tasks on a cluster (:func:`core.fanout.fan_out`).
 
 :func:`merge_chunks` grows one model from the band with the most registered images:
 the next band is the one sharing the most registered images with the model so far; it is
@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from pipeline.errors import UserError
-from pipeline.fanout import fan_out
-from reconstruction.sfm import SfmOptions, incremental_options, validate_model
+from core.errors import UserError
+from core.fanout import fan_out
+from reconstruction.mapping import SfmOptions, incremental_options, validate_model
 from reconstruction.similarity import Similarity, ransac_similarity
 
 MIN_SHARED = 3

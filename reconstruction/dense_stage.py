@@ -21,14 +21,13 @@ import open3d as o3d
 import pycolmap
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.atomic import atomic_path, write_json_atomic
-from pipeline.errors import UserError
-from pipeline.stages import Stage, StageContext, register
-from pipeline.threads import cpu_threads
+from core.atomic import atomic_path, write_json_atomic
+from core.errors import UserError
+from core.threads import cpu_threads
+from core.workspace import FRAME_IMAGES, SFM_MODEL, STATS_JSON, StageFiles
 from reconstruction.dense.depth import compute_depth_maps
 from reconstruction.dense.diagnose import verdict
 from reconstruction.dense.fusion import FusionOptions, fuse
-from reconstruction.dense.planesweep import SweepOptions
 from reconstruction.dense.torch_backend import TorchDepthOptions
 from reconstruction.dense.views import plan_views
 from reconstruction.dense.workspace import undistort
@@ -45,10 +44,9 @@ DEFAULT_POISSON_DEPTH = 9
 """Octree depth when the point spacing is unknown (a ~1 m^2 section then gets ~4 mm cells)."""
 
 
-class DenseOptions(BaseModel):
-    """Options of the ``dense`` stage (``stages: {dense: ...}`` in the job YAML)."""
-
-    model_config = ConfigDict(extra="forbid")
+class DenseOptions(TorchDepthOptions):
+    """Options of the ``dense`` stage (``stages: {dense: ...}`` in the job YAML): the torch backend's (the
+    sweep, its cross-check and normals) and the stage's own."""
 
     enabled: bool = True
     """False: no depth maps (the fast mode); the mesh stage then meshes the fitted structure."""
@@ -59,16 +57,10 @@ class DenseOptions(BaseModel):
     max_image_size: Annotated[int, Field(ge=64)] | None = None
     """Longest side of the depth maps, px; overrides ``downscale``."""
     num_sources: Annotated[int, Field(ge=1, le=10)] = 4
-    window: Annotated[int, Field(ge=3, le=15)] = 7
-    min_ncc: Annotated[float, Field(ge=-1, le=1)] = 0.5
-    levels: Annotated[int, Field(ge=1, le=4)] = 2
-    min_consistent: Annotated[int, Field(ge=0)] = 1
-    """Source views whose depth maps must agree with a depth (geometric consistency)."""
     fusion_min_pixels: Annotated[int, Field(ge=1)] = 2
     """Views that must agree on a fused point (see reconstruction.dense.fusion.FusionOptions)."""
-    device: str = "auto"
     num_threads: Annotated[int, Field(ge=0)] = 0
-    """CPU threads for torch and fusion (0: the batch's share of the cores, see pipeline.threads, else all)."""
+    """CPU threads for torch and fusion (0: the batch's share of the cores, see core.threads, else all)."""
 
 
 class MeshOptions(BaseModel):
@@ -92,19 +84,6 @@ class MeshOptions(BaseModel):
     num_threads: int = -1
 
 
-def _gsd_m(model: pycolmap.Reconstruction) -> float | None:
-    """Median ground sample distance of the images from their sparse points' depths (m/px); None without points."""
-    values = []
-    for image in model.images.values():
-        ids = [p.point3D_id for p in image.points2D if p.has_point3D()]
-        if not image.has_pose or not ids:
-            continue
-        pose = image.cam_from_world()
-        depth = np.median([(pose * model.points3D[i].xyz)[2] for i in ids])
-        values.append(depth / model.cameras[image.camera_id].mean_focal_length())
-    return float(np.median(values)) if values else None
-
-
 def _files(root: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file())
 
@@ -123,15 +102,17 @@ def _write_atomic(path: Path, write: Callable[[Path], object]) -> Path:
 
 
 def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, options: DenseOptions,
-              log: logging.Logger) -> dict[str, Any]:
-    """Undistort, depth maps, fusion into ``out_dir``; return the stats (also written to ``stats.json``)."""
+              log: logging.Logger, gsd_m: float | None) -> dict[str, Any]:
+    """Undistort, depth maps, fusion into ``out_dir``; return the stats (also written to ``stats.json``).
+
+    ``gsd_m``: the images' ground sample distance as the sfm stage measured it (None: unknown)."""
     begin = time.perf_counter()
     timings: dict[str, float] = {}
     stats: dict[str, Any] = {"schema": DENSE_STATS_SCHEMA, "enabled": options.enabled, "points": 0,
-                             "gsd_m": _gsd_m(model), "messages": [], "views": []}
+                             "messages": [], "views": []}
     if not options.enabled:
         stats["timings_s"] = {"total": 0.0}
-        write_json_atomic(out_dir / "stats.json", stats)
+        write_json_atomic(out_dir / STATS_JSON, stats)
         return stats
     longest = max(max(c.width, c.height) for c in model.cameras.values())
     size = options.max_image_size or max(64, round(longest * options.downscale))
@@ -140,16 +121,14 @@ def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, op
     step = time.perf_counter()
     plans, problems = plan_views(workspace.model(), num_sources=options.num_sources)
     stats["messages"].extend(problems)
-    sweep = SweepOptions(window=options.window, min_ncc=options.min_ncc, levels=options.levels)
     threads = cpu_threads(options.num_threads)
-    torch_options = TorchDepthOptions(sweep=sweep, min_consistent=options.min_consistent, device=options.device,
-                                      num_threads=max(threads, 0))
+    torch_options = options.model_copy(update={"num_threads": max(threads, 0)})
     maps = compute_depth_maps(workspace, plans, options.backend, torch_options, log) if plans else None
     timings["depth"] = time.perf_counter() - step
     camera = next(iter(workspace.model().cameras.values()))
     stats.update(backend=maps.backend if maps else None, device=maps.device if maps else None,
                  images=model.num_reg_images(), depth_size_px=[camera.width, camera.height],
-                 point_spacing_m=stats["gsd_m"] and stats["gsd_m"] * longest / max(camera.width, camera.height))
+                 point_spacing_m=gsd_m and gsd_m * longest / max(camera.width, camera.height))
     if maps is not None:
         for plan, quality in zip(plans, maps.qualities, strict=False):
             message = verdict(quality)
@@ -176,17 +155,24 @@ def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, op
     timings["fusion"] = time.perf_counter() - step
     timings["total"] = time.perf_counter() - begin
     stats["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
-    write_json_atomic(out_dir / "stats.json", stats)
+    write_json_atomic(out_dir / STATS_JSON, stats)
     log.info("dense: %d maps, %d fused points in %.1f s", stats.get("maps_written", 0), stats["points"],
              timings["total"])
     return stats
 
 
-def dense_stage(ctx: StageContext) -> list[Path]:
-    """Dense depth and fusion over the georegistered SfM model (``sfm/model``)."""
-    model = pycolmap.Reconstruction(ctx.upstream("sfm") / "model")
-    run_dense(model, ctx.upstream("frames") / "images", ctx.out_dir, ctx.options, ctx.log)
-    return _files(ctx.out_dir)
+def _sfm_gsd_m(sfm_dir: Path) -> float | None:
+    """The GSD the sfm stage measured and recorded (``sfm/stats.json`` ``gsd_mm``), in m/px."""
+    gsd_mm = StageFiles(sfm_dir).read_stats().get("gsd_mm")
+    return None if gsd_mm is None else gsd_mm / 1000.0
+
+
+def dense_stage(sfm_dir: Path, frames_dir: Path, out_dir: Path, options: DenseOptions,
+                log: logging.Logger) -> list[Path]:
+    """Dense depth and fusion over the georegistered SfM model (``sfm/model``) of the frames' images."""
+    run_dense(pycolmap.Reconstruction(sfm_dir / SFM_MODEL), frames_dir / FRAME_IMAGES, out_dir, options, log,
+              _sfm_gsd_m(sfm_dir))
+    return _files(out_dir)
 
 
 def _write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> Path:
@@ -221,15 +207,9 @@ def _sparse_points(model: pycolmap.Reconstruction) -> np.ndarray:
     return np.array([p.xyz for p in model.points3D.values() if p.track.length() >= 3]).reshape(-1, 3)
 
 
-def run_mesh(dense_dir: Path, model: pycolmap.Reconstruction, structure: StructureSpec | None, out_dir: Path,
-             options: MeshOptions, log: logging.Logger) -> dict[str, Any]:
-    """The surface mesh into ``out_dir`` (see the module docstring); return the stats."""
-    begin = time.perf_counter()
-    timings: dict[str, float] = {}
-    dense = json.loads((dense_dir / "stats.json").read_text(encoding="utf-8"))
-    cloud_path = dense_dir / "fused.ply"
+def _mesh_method(cloud_path: Path, dense: dict[str, Any], options: MeshOptions, stats: dict[str, Any]) -> str:
+    """``poisson`` or ``primitive``: the option's, or by the dense cloud's size for ``auto`` (said in stats)."""
     points = int(dense.get("points", 0))
-    stats: dict[str, Any] = {"schema": MESH_STATS_SCHEMA, "dense_points": points, "coverage": None, "messages": []}
     method = options.method
     if method == "auto":
         method = "poisson" if points >= options.min_points else "primitive"
@@ -237,6 +217,32 @@ def run_mesh(dense_dir: Path, model: pycolmap.Reconstruction, structure: Structu
             reasons = "; ".join(dense.get("messages", [])[-3:]) or "dense stage disabled"
             stats["messages"].append(f"{cloud_path}: {points} fused point(s), under {options.min_points} "
                                      f"({reasons}); meshing the fitted structure instead")
+    return method
+
+
+def _fitted_primitive(structure: StructureSpec, cloud_path: Path, points: int, model: pycolmap.Reconstruction,
+                      options: MeshOptions, stats: dict[str, Any]) -> o3d.geometry.TriangleMesh:
+    """The structure fitted to the dense cloud (the sparse points without a usable one), as a mesh."""
+    dense_enough = points >= options.min_points
+    fit_points = np.asarray(o3d.io.read_point_cloud(str(cloud_path)).points) if dense_enough else _sparse_points(model)
+    fit = fit_primitive(structure, fit_points)
+    stats["fit"] = {"type": structure.type, "params": fit.params(), "residual_rms_m": fit.shape.residual_rms_m,
+                    "inliers": fit.shape.inliers, "points": "dense" if dense_enough else "sparse"}
+    return primitive_mesh(fit)
+
+
+def run_mesh(dense_dir: Path, model: pycolmap.Reconstruction, structure: StructureSpec | None, out_dir: Path,
+             options: MeshOptions, log: logging.Logger, gsd_m: float | None) -> dict[str, Any]:
+    """The surface mesh into ``out_dir`` (see the module docstring); return the stats.
+
+    ``gsd_m``: the images' ground sample distance as the sfm stage measured it (None: unknown)."""
+    begin = time.perf_counter()
+    timings: dict[str, float] = {}
+    dense = json.loads((dense_dir / STATS_JSON).read_text(encoding="utf-8"))
+    cloud_path = dense_dir / "fused.ply"
+    points = int(dense.get("points", 0))
+    stats: dict[str, Any] = {"schema": MESH_STATS_SCHEMA, "dense_points": points, "coverage": None, "messages": []}
+    method = _mesh_method(cloud_path, dense, options, stats)
     if method == "poisson" and points == 0:
         raise UserError(f"{cloud_path}: no dense points to mesh ({'; '.join(dense.get('messages', [])[-3:])}); "
                         "set stages.mesh.method: primitive to mesh the fitted structure")
@@ -257,23 +263,17 @@ def run_mesh(dense_dir: Path, model: pycolmap.Reconstruction, structure: Structu
     fitted = None
     if structure is not None and (method == "primitive" or options.compare_primitive):
         step = time.perf_counter()
-        fit_points = (np.asarray(o3d.io.read_point_cloud(str(cloud_path)).points) if points >= options.min_points
-                      else _sparse_points(model))
-        fit = fit_primitive(structure, fit_points)
-        fitted = primitive_mesh(fit)
-        stats["fit"] = {"type": structure.type, "params": fit.params(), "residual_rms_m": fit.shape.residual_rms_m,
-                        "inliers": fit.shape.inliers, "points": "dense" if points >= options.min_points else "sparse"}
+        fitted = _fitted_primitive(structure, cloud_path, points, model, options, stats)
         _write_mesh(out_dir / "primitive.ply", fitted)
         timings["primitive"] = time.perf_counter() - step
     if method == "primitive":
         mesh = fitted
     assert mesh is not None  # poisson gave one, or primitive had a structure (checked above)
-    gsd = dense.get("gsd_m")
-    if fitted is not None and method == "poisson" and gsd:
+    if fitted is not None and method == "poisson" and gsd_m:
         step = time.perf_counter()
-        agreement = surface_agreement(mesh, fitted, model, tolerance_m=3.0 * gsd)
+        agreement = surface_agreement(mesh, fitted, model, tolerance_m=3.0 * gsd_m)
         stats["primitive_distance_m"] = {"median": agreement["median_m"], "p95": agreement["p95_m"]}
-        stats["coverage"] = {"completeness": agreement["completeness"], "tolerance_m": 3.0 * gsd,
+        stats["coverage"] = {"completeness": agreement["completeness"], "tolerance_m": 3.0 * gsd_m,
                              "imaged_area_m2": agreement["imaged_area_m2"], "min_views": 2,
                              "reference": "primitive"}
         timings["compare"] = time.perf_counter() - step
@@ -285,17 +285,14 @@ def run_mesh(dense_dir: Path, model: pycolmap.Reconstruction, structure: Structu
     stats["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
     for message in stats["messages"]:
         log.warning("mesh: %s", message)
-    write_json_atomic(out_dir / "stats.json", stats)
+    write_json_atomic(out_dir / STATS_JSON, stats)
     log.info("mesh: %s, %d triangles in %.1f s", method, stats["triangles"], timings["total"])
     return stats
 
 
-def mesh_stage(ctx: StageContext) -> list[Path]:
+def mesh_stage(sfm_dir: Path, dense_dir: Path, out_dir: Path, structure: StructureSpec | None,
+               options: MeshOptions, log: logging.Logger) -> list[Path]:
     """Surface mesh of the dense cloud (or the fitted structure) into ``mesh/``."""
-    model = pycolmap.Reconstruction(ctx.upstream("sfm") / "model")
-    run_mesh(ctx.upstream("dense"), model, ctx.job.structure, ctx.out_dir, ctx.options, ctx.log)
-    return _files(ctx.out_dir)
-
-
-DENSE = register(Stage("dense", DenseOptions, dense_stage, reads_inputs=False, needs=("sfm",)))
-MESH = register(Stage("mesh", MeshOptions, mesh_stage, reads_inputs=False, needs=("dense",)))
+    run_mesh(dense_dir, pycolmap.Reconstruction(sfm_dir / SFM_MODEL), structure, out_dir, options, log,
+             _sfm_gsd_m(sfm_dir))
+    return _files(out_dir)

@@ -16,15 +16,18 @@ from __future__ import annotations
 import csv
 import logging
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from datetime import datetime
 from pathlib import Path
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
-from flightplan.geodesy import wgs84_to_enu
-from pipeline.errors import UserError
+from core.errors import UserError
+from core.workspace import FRAME_IMAGES
+from geometry.geodesy import wgs84_to_enu
 from reconstruction.inputs import ImageInfo, collect_images, decode, to_gray8, to_rgb8
 from reconstruction.keyframes import KeyframeOptions, KeyframeSelector
 from reconstruction.sharpness import Shot, group_bursts, laplacian_variance, select_sharpest, write_scores_csv
@@ -32,17 +35,24 @@ from reconstruction.sidecars import interpolate_fixes, parse_srt, read_flight_lo
 from reconstruction.video import frame_count, sample_video, sampled_indices, video_fps
 
 
-@dataclass(frozen=True)
-class FrameSettings:
-    """The frames stage's choices (mirrored by its pydantic options model in :mod:`reconstruction.stage`)."""
+class FramesOptions(BaseModel):
+    """Options of the ``frames`` stage (``stages: {frames: ...}`` in the job YAML)."""
 
-    burst_gap_s: float = 2.0
-    burst_move_m: float = 0.15
-    blur_ratio: float = 0.35
-    video_rate_hz: float = 15.0
-    video_selection: str = "keyframes"
-    uniform_count: int | None = None
-    keyframes: KeyframeOptions = field(default_factory=KeyframeOptions)
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    burst_gap_s: Annotated[float, Field(gt=0)] = 2.0
+    """Shots closer in time than this are one burst (with ``burst_move_m``)."""
+    burst_move_m: Annotated[float, Field(gt=0)] = 0.15
+    """... and closer in position than this, when positions are known."""
+    blur_ratio: Annotated[float, Field(ge=0, lt=1)] = 0.35
+    """A burst's best shot below this fraction of its neighbours' scores is rejected as blurred."""
+    video_rate_hz: Annotated[float, Field(gt=0)] = 15.0
+    """Video frames are sampled at this rate before keyframe selection (seed 003: ~15 fps)."""
+    video_selection: Literal["keyframes", "uniform"] = "keyframes"
+    uniform_count: Annotated[int, Field(ge=3)] | None = None
+    """With ``uniform``: this many frames evenly over the video (default: every sampled frame)."""
+    keyframes: KeyframeOptions = KeyframeOptions()
+    """The keyframe selection of a video (seed 003)."""
 
 
 @dataclass
@@ -118,7 +128,7 @@ def _reference(reference: dict[str, float] | None, fixes: list[tuple[float, floa
     return {"lat": float(lat), "lon": float(lon), "alt_m": float(alt)}
 
 
-def select_images(folders: list[Path], out_dir: Path, settings: FrameSettings, reference: dict[str, float] | None,
+def select_images(folders: list[Path], out_dir: Path, settings: FramesOptions, reference: dict[str, float] | None,
                   flight_log: Path | None, log: logging.Logger) -> tuple[list[Frame], dict]:
     """Images: decode, score, keep the sharpest of each burst; positions from the flight log or EXIF."""
     scores: dict[str, float] = {}
@@ -147,7 +157,7 @@ def select_images(folders: list[Path], out_dir: Path, settings: FrameSettings, r
     selection = select_sharpest([scores[i.name] for i in images], bursts, settings.blur_ratio)
     write_scores_csv(out_dir / "sharpness.csv", [i.name for i in images], [scores[i.name] for i in images],
                      selection)
-    images_dir = out_dir / "images"
+    images_dir = out_dir / FRAME_IMAGES
     images_dir.mkdir(exist_ok=True)
     frames = []
     for info, keep in zip(images, selection.keep, strict=True):
@@ -205,11 +215,10 @@ def _video_positions(video: Path, flight_log: Path | None, srt: Path | None, tim
     return {n: wgs84_to_enu(ref, v) for n, v in zip(names, lla, strict=True)}, ref
 
 
-def select_video(video: Path, out_dir: Path, settings: FrameSettings, reference: dict[str, float] | None,
-                 flight_log: Path | None, srt: Path | None, log: logging.Logger) -> tuple[list[Frame], dict]:
-    """Video: sample at ``video_rate_hz``, drop blurred frames, keep keyframes (or a uniform sample)."""
-    images_dir = out_dir / "images"
-    images_dir.mkdir(exist_ok=True)
+def _pick_video_frames(video: Path, images_dir: Path, settings: FramesOptions) -> tuple[list[_KeyframeRow],
+                                                                                      dict[int, float]]:
+    """Sample the video, drop blurred frames, keep keyframes (or a uniform sample), written into ``images_dir``.
+    Returns a row per sampled frame (kept or not, and why) and the kept frames' times by index."""
     selector = KeyframeSelector(settings.keyframes)
     uniform = settings.video_selection == "uniform"
     wanted: set[int] | None = None
@@ -251,6 +260,15 @@ def select_video(video: Path, out_dir: Path, settings: FrameSettings, reference:
             cv2.imwrite(str(images_dir / f"frame_{index:06d}.jpg"), cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR),
                         [cv2.IMWRITE_JPEG_QUALITY, 95])
         pending = {frame.index: pending[frame.index]}
+    return rows, kept
+
+
+def select_video(video: Path, out_dir: Path, settings: FramesOptions, reference: dict[str, float] | None,
+                 flight_log: Path | None, srt: Path | None, log: logging.Logger) -> tuple[list[Frame], dict]:
+    """Video: sample at ``video_rate_hz``, drop blurred frames, keep keyframes (or a uniform sample)."""
+    images_dir = out_dir / FRAME_IMAGES
+    images_dir.mkdir(exist_ok=True)
+    rows, kept = _pick_video_frames(video, images_dir, settings)
     write_rows(out_dir / "keyframes.csv", rows)
     names = [f"frame_{i:06d}.jpg" for i in sorted(kept)]
     positions, ref = _video_positions(video, flight_log, srt, np.array([kept[i] for i in sorted(kept)]), names,

@@ -19,25 +19,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from reconstruction.shapefit import ShapeFit, StructureSpec, fit_structure
 from reconstruction.similarity import Similarity, bootstrap_spread, ransac_similarity, umeyama, yaw_translation
 
 
-@dataclass(frozen=True)
-class GeoOptions:
-    """Bounds and noise levels of the georegistration."""
+class GeoOptions(BaseModel):
+    """Bounds and noise levels of the georegistration (part of ``stages.sfm``)."""
 
-    gps_sigma_m: float | None = None
-    """Stated 1-sigma of the GPS fixes; None: taken from the fit's residuals (with a 1 cm floor)."""
-    gcp_sigma_m: float = 0.01
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gps_sigma_m: Annotated[float, Field(gt=0)] | None = None
+    """Stated 1-sigma of the GPS fixes per axis; None: taken from the fit's residuals (with a 1 cm floor)."""
+    gcp_sigma_m: Annotated[float, Field(gt=0)] = 0.01
     """1-sigma of a triangulated ground control point."""
-    max_scale_uncertainty: float = 0.003
+    max_scale_uncertainty: Annotated[float, Field(gt=0)] = 0.003
     """``metric`` needs the predicted 1-sigma relative scale uncertainty at or below this (0.3 %)."""
-    max_residual_m: float = 0.10
+    max_residual_m: Annotated[float, Field(gt=0)] = 0.10
     """... and the RMS of the position residuals at or below this."""
     pin_axis: bool = True
     """The structure's reference is its base centre (CONTRACTS.md), so the fitted axis is held on
@@ -100,6 +102,41 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(np.atleast_2d(values) ** 2, axis=-1)))) if len(values) else 0.0
 
 
+def _gps_inliers(source: np.ndarray, target: np.ndarray, options: GeoOptions) -> tuple[np.ndarray, float]:
+    """Step 1, GPS: the fixes a RANSAC similarity keeps, and their 1-sigma (stated, else from the fit).
+
+    The inlier threshold is 3 sigma of a 3D Gaussian (about 3.4 sigma in norm)."""
+    if len(source) < 3:
+        return np.zeros(len(source), dtype=bool), options.gps_sigma_m or 1.0
+    if options.gps_sigma_m is not None:
+        threshold = 3.4 * options.gps_sigma_m
+    else:
+        # No stated accuracy: three times the median residual of a least-median-like first guess.
+        first = umeyama(source, target)
+        threshold = max(3.0 * float(np.median(np.linalg.norm(first.apply(source) - target, axis=1))), 0.03)
+    fit = ransac_similarity(source, target, threshold, seed=options.seed)
+    return fit.inliers, options.gps_sigma_m or max(fit.rms_m / math.sqrt(3.0), 0.01)
+
+
+def _with_structure(structure: StructureSpec, transform: Similarity, points: np.ndarray, src: np.ndarray,
+                    dst: np.ndarray, sigma: np.ndarray, scale_sigma: float, rotation_sigma: float,
+                    options: GeoOptions) -> tuple[Similarity, float, float, dict[str, Any]]:
+    """Step 3, the structure: scale and tilt from the design surface, then yaw (round) and translation refitted
+    to the fixes. Returns the transform, its scale and rotation 1-sigma, and the fit's report."""
+    # The weighted centroid's 1-sigma: how well the fixes place the model horizontally.
+    position_sigma = 1.0 / math.sqrt(float(np.sum(1.0 / sigma ** 2)))
+    shape = fit_structure(structure, transform.apply(points), scale_sigma, rotation_sigma,
+                          prior_position_sigma_m=position_sigma, seed=options.seed)
+    transform = transform.then(shape.correction)
+    refit, lever = yaw_translation(transform.apply(src), dst, 1.0 / sigma ** 2, with_yaw=not shape.fits_yaw,
+                                   axis_fixed=options.pin_axis)
+    # Yaw from n fixes at a lever arm L: sigma / (L sqrt(n)) per tangential axis (weighted n).
+    effective_n = float(np.sum(1.0 / sigma ** 2) * np.min(sigma) ** 2)
+    yaw_sigma = 0.0 if shape.fits_yaw else math.degrees(float(np.min(sigma)) / (lever * math.sqrt(effective_n)))
+    return (transform.then(refit), shape.scale_sigma, math.hypot(shape.tilt_sigma_deg, yaw_sigma),
+            _shape_report(structure, shape))
+
+
 def georegister(centres: dict[str, np.ndarray], gps: dict[str, np.ndarray], points: np.ndarray,
                 structure: StructureSpec | None = None, control: list[ControlPoint] | None = None,
                 options: GeoOptions | None = None) -> Georegistration:
@@ -117,20 +154,7 @@ def georegister(centres: dict[str, np.ndarray], gps: dict[str, np.ndarray], poin
                                       "points: a similarity needs 3")
     source = np.array([centres[n] for n in names]).reshape(-1, 3)
     target = np.array([gps[n] for n in names]).reshape(-1, 3)
-    # 1. GPS: a RANSAC similarity; the inlier threshold is 3 sigma of a 3D Gaussian (~ 3.4 sigma in norm).
-    if len(names) >= 3:
-        if options.gps_sigma_m is not None:
-            threshold = 3.4 * options.gps_sigma_m
-        else:
-            # No stated accuracy: three times the median residual of a least-median-like first guess.
-            first = umeyama(source, target)
-            threshold = max(3.0 * float(np.median(np.linalg.norm(first.apply(source) - target, axis=1))), 0.03)
-        fit = ransac_similarity(source, target, threshold, seed=options.seed)
-        inliers = fit.inliers
-        gps_sigma = options.gps_sigma_m or max(fit.rms_m / math.sqrt(3.0), 0.01)
-    else:
-        inliers = np.zeros(len(names), dtype=bool)
-        gps_sigma = options.gps_sigma_m or 1.0
+    inliers, gps_sigma = _gps_inliers(source, target, options)
     outliers = [n for n, keep in zip(names, inliers, strict=True) if not keep]
     # 2. Control points join the fit with their own weight.
     src = np.concatenate([source[inliers], np.array([c.model for c in control]).reshape(-1, 3)])
@@ -142,22 +166,9 @@ def georegister(centres: dict[str, np.ndarray], gps: dict[str, np.ndarray], poin
     if control:
         method = f"{method}+gcp" if method else "gcp"
     structure_fit: dict[str, Any] | None = None
-    # 3. The structure: scale and tilt from the design surface, then yaw (round) and translation refitted.
     if structure is not None and len(points) >= 50:
-        # The weighted centroid's 1-sigma: how well the fixes place the model horizontally.
-        position_sigma = 1.0 / math.sqrt(float(np.sum(1.0 / sigma ** 2)))
-        shape = fit_structure(structure, transform.apply(points), scale_sigma, rotation_sigma,
-                              prior_position_sigma_m=position_sigma, seed=options.seed)
-        transform = transform.then(shape.correction)
-        refit, lever = yaw_translation(transform.apply(src), dst, 1.0 / sigma ** 2, with_yaw=not shape.fits_yaw,
-                                       axis_fixed=options.pin_axis)
-        transform = transform.then(refit)
-        scale_sigma = shape.scale_sigma
-        # Yaw from n fixes at a lever arm L: sigma / (L sqrt(n)) per tangential axis (weighted n).
-        effective_n = float(np.sum(1.0 / sigma ** 2) * np.min(sigma) ** 2)
-        yaw_sigma = 0.0 if shape.fits_yaw else math.degrees(float(np.min(sigma)) / (lever * math.sqrt(effective_n)))
-        rotation_sigma = math.hypot(shape.tilt_sigma_deg, yaw_sigma)
-        structure_fit = _shape_report(structure, shape)
+        transform, scale_sigma, rotation_sigma, structure_fit = _with_structure(
+            structure, transform, points, src, dst, sigma, scale_sigma, rotation_sigma, options)
         method += "+structure"
     n_gps = int(inliers.sum())
     residual = _rms(transform.apply(source[inliers]) - target[inliers]) if n_gps else None

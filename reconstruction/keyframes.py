@@ -17,29 +17,33 @@ broken chain costs). Every decision is returned with its reason.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 TRACK_SIDE_PX = 640
 """Frames are tracked at this longer side: ORB at full 4K is slow and no more decisive."""
 
 
-@dataclass(frozen=True)
-class KeyframeOptions:
-    """The insertion thresholds (seed 003 / ORB-SLAM3 names in the comments)."""
+class KeyframeOptions(BaseModel):
+    """The insertion thresholds (seed 003 / ORB-SLAM3 names in the comments; ``stages.frames.keyframes``)."""
 
-    min_interval: int = 3
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    min_interval: Annotated[int, Field(ge=1)] = 3
     """Frames since the last keyframe before another may be inserted (ORB-SLAM3 mMinFrames)."""
-    max_interval: int = 60
+    max_interval: Annotated[int, Field(ge=2)] = 60
     """Frames after which a keyframe is inserted whatever the tracking says (mMaxFrames)."""
-    ratio: float = 0.6
+    ratio: Annotated[float, Field(gt=0, lt=1)] = 0.6
     """Insert when tracked < ratio x the reference keyframe's tracked points (thRefRatio)."""
-    min_tracked: int = 60
+    min_tracked: Annotated[int, Field(ge=8)] = 60
     """Fewer tracked points than this is a tracking failure (ORB-SLAM3 uses 15 map-point inliers)."""
-    min_parallax: float = 0.04
+    min_parallax: Annotated[float, Field(ge=0)] = 0.04
     """Median image motion of the tracked points, as a fraction of the image diagonal."""
-    features: int = 1500
+    features: Annotated[int, Field(ge=100)] = 1500
+    """ORB features per tracked frame."""
 
 
 @dataclass(frozen=True)

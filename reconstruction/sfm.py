@@ -25,71 +25,18 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import pycolmap
 
-from pipeline.errors import UserError
-from pipeline.threads import cpu_threads
+from core.errors import UserError
+from core.threads import cpu_threads
+from reconstruction.chunks import map_chunks, merge_chunks, plan_chunks
+from reconstruction.mapping import CameraPrior, SfmOptions, incremental_options, validate_model
 
 log = logging.getLogger("towerscan.sfm")
-
-Matching = Literal["auto", "exhaustive", "sequential", "spatial", "spatial+sequential"]
-
-
-@dataclass(frozen=True)
-class CameraPrior:
-    """Intrinsics known for one physical camera before SfM."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    calibrated: bool
-    """True when the numbers come from a calibrated camera spec (kept fixed), False for EXIF guesses."""
-
-    def colmap_camera(self) -> pycolmap.Camera:
-        """SIMPLE_RADIAL for square pixels, OPENCV when fx != fy; principal point at the centre."""
-        cx, cy = self.width / 2.0, self.height / 2.0
-        if abs(self.fx - self.fy) <= 1e-6 * self.fx:
-            camera = pycolmap.Camera(model="SIMPLE_RADIAL", width=self.width, height=self.height,
-                                     params=[self.fx, cx, cy, 0.0])
-        else:
-            camera = pycolmap.Camera(model="OPENCV", width=self.width, height=self.height,
-                                     params=[self.fx, self.fy, cx, cy, 0.0, 0.0, 0.0, 0.0])
-        camera.has_prior_focal_length = True
-        return camera
-
-
-@dataclass(frozen=True)
-class SfmOptions:
-    """How to match and map; the defaults suit a UAV inspection on a 2-core machine."""
-
-    matching: Matching = "auto"
-    mapper: Literal["incremental", "global"] = "incremental"
-    exhaustive_max_images: int = 40
-    sequential_overlap: int = 10
-    spatial_neighbours: int = 20
-    max_image_size: int = 2000
-    max_features: int = 8192
-    min_model_size: int = 3
-    refine_distortion: bool | None = None
-    """None: refine the radial/tangential terms only for cameras without a calibrated spec. On the
-    near-planar views of an inspection they trade against the focal length, hence the scale: on
-    the simulated tower, refining them with the focal fixed cost 0.2 % of scale (0.05 % without)."""
-    num_threads: int = -1
-    seed: int = 0
-    chunk_height_m: float | None = None
-    """Map vertical bands of this height (ENU up of the image positions) separately and merge them;
-    None maps all images at once. A span below one band is mapped at once anyway."""
-    chunk_overlap_m: float = 1.0
-    """Height shared by consecutive bands: the shared images tie the bands together, so it should hold
-    two or three rows of stops (a row is 40 % of the vertical footprint at 60 % vertical overlap)."""
-    chunk_workers: int = 2
-    """Bands mapped at once outside Ray (processes); on the Ray executor every band is a Ray task."""
 
 
 @dataclass
@@ -168,26 +115,6 @@ def _match(database: Path, matching: str, options: SfmOptions) -> None:
                                   device=pycolmap.Device.cpu)
 
 
-def incremental_options(options: SfmOptions, refine_focal: bool, refine_distortion: bool,
-                        num_threads: int | None = None,
-                        image_names: list[str] | None = None) -> pycolmap.IncrementalPipelineOptions:
-    """COLMAP's incremental pipeline options for ``options``; ``image_names`` restricts mapping to those images.
-
-    Shared by the single run, the chunks and the merge, so that a chunk is mapped (and the merged
-    model adjusted) exactly as the whole set would be.
-    """
-    pipeline = pycolmap.IncrementalPipelineOptions(
-        min_model_size=options.min_model_size,
-        num_threads=options.num_threads if num_threads is None else num_threads, random_seed=options.seed,
-        ba_refine_focal_length=refine_focal, ba_refine_principal_point=False,
-        ba_refine_extra_params=refine_distortion, multiple_models=True, extract_colors=False)
-    pipeline.mapper.abs_pose_refine_focal_length = refine_focal
-    pipeline.mapper.abs_pose_refine_extra_params = refine_distortion
-    if image_names:
-        pipeline.image_names = list(image_names)
-    return pipeline
-
-
 def _incremental(database: Path, image_dir: Path, out: Path, options: SfmOptions, refine_focal: bool,
                  refine_distortion: bool) -> dict[int, pycolmap.Reconstruction]:
     pipeline = incremental_options(options, refine_focal, refine_distortion)
@@ -205,37 +132,10 @@ def _global(database: Path, image_dir: Path, out: Path, options: SfmOptions, ref
     return pycolmap.global_mapping(database, image_dir, out, options=pipeline)
 
 
-def validate_model(reconstruction: pycolmap.Reconstruction, cameras: dict[str, CameraPrior],
-                   max_focal_change: float = 0.3, max_image_error_px: float = 2.0) -> list[str]:
-    """Problems that make a model untrustworthy (empty when it is fine).
-
-    The FINDINGS.md failure of global mapping: a negative or wildly changed focal length,
-    or single images whose own reprojection error is far above the rest.
-    """
-    problems = []
-    for camera_id, camera in reconstruction.cameras.items():
-        names = [img.name for img in reconstruction.images.values() if img.camera_id == camera_id]
-        prior = cameras.get(names[0]) if names else None
-        focal = float(camera.mean_focal_length())
-        if focal <= 0 or not np.all(np.isfinite(camera.params)):
-            problems.append(f"camera {camera_id}: focal length {focal:.1f} px")
-        elif prior is not None and abs(focal / ((prior.fx + prior.fy) / 2) - 1.0) > max_focal_change:
-            problems.append(f"camera {camera_id}: focal length {focal:.1f} px, prior {prior.fx:.1f} px")
-    for image in reconstruction.images.values():
-        if not image.has_pose:
-            continue
-        errors = [reconstruction.points3D[p.point3D_id].error for p in image.points2D if p.has_point3D()]
-        if errors and float(np.mean(errors)) > max_image_error_px:
-            problems.append(f"{image.name}: mean reprojection error {np.mean(errors):.2f} px")
-    return problems
-
-
 def _plan_chunks(names: list[str], positions: dict[str, np.ndarray], options: SfmOptions) -> list[list[str]]:
     """The vertical bands to map (one: map at once); checked before any feature is extracted."""
     if options.chunk_height_m is None:
         return [names]
-    from reconstruction.chunks import plan_chunks  # chunks imports this module
-
     missing = [n for n in names if n not in positions]
     if missing:
         raise UserError(f"sfm.chunk_height_m: chunked mapping places images by the height of their GPS or "
@@ -251,8 +151,6 @@ def _chunked(database: Path, image_dir: Path, mapper_dir: Path, chunks: list[lis
              refine: tuple[bool, bool], timings: dict[str, float],
              notes: list[str]) -> dict[int, pycolmap.Reconstruction]:
     """Map the bands in parallel and merge them; the merged model and the unmerged bands' models, largest first."""
-    from reconstruction.chunks import map_chunks, merge_chunks
-
     begin = time.perf_counter()
     results = map_chunks(database, image_dir, chunks, mapper_dir, options, *refine)
     timings["map"] = time.perf_counter() - begin
@@ -287,7 +185,7 @@ def run_sfm(image_dir: Path, names: list[str], cameras: dict[str, CameraPrior], 
     the caller writes the kept model. ``positions``: image name -> ENU metres.
     """
     options = options or SfmOptions()
-    options = replace(options, num_threads=cpu_threads(options.num_threads))  # a batch's share of the cores
+    options = options.model_copy(update={"num_threads": cpu_threads(options.num_threads)})  # the batch's share
     positions = positions or {}
     if len(names) < 3:
         raise UserError(f"{image_dir}: {len(names)} usable image(s); SfM needs at least 3")

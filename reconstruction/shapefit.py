@@ -27,9 +27,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import box_frame_xy, radius_at
-from pipeline.stats import mad_sigma
+from core.stats import mad_sigma
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import box_frame_xy, radius_at
 from reconstruction.similarity import Similarity
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec

@@ -2,7 +2,7 @@
 
 Each reader returns plain records; a malformed file is a one-line :class:`UserError`
 naming the file and line. Positions stay geodetic (lat, lon, ellipsoidal alt) here;
-the stage converts them to the job's ENU frame with ``flightplan.geodesy``.
+the stage converts them to the job's ENU frame with ``geometry.geodesy``.
 """
 
 from __future__ import annotations
@@ -17,11 +17,8 @@ import numpy as np
 from pyproj import CRS, Transformer
 from pyproj.exceptions import CRSError
 
-from flightplan.sim.flightlog import HEADER
-from pipeline.errors import UserError
-
-FLIGHT_LOG_COLUMNS = HEADER
-"""The contract's columns (CONTRACTS.md, "Flight log CSV"): the simulator writes them, we read them."""
+from core.documents import FLIGHT_LOG_COLUMNS
+from core.errors import UserError
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,8 @@ from matplotlib.patches import Patch
 
 from flightplan.plan import Plan
 from flightplan.plot import UNROLL, coverage_grid
-from flightplan.spec import BoxSpec
-from flightplan.structures import RoundSpec, face_direction, face_normal, face_point, face_width_m
+from geometry.specs import BoxSpec
+from geometry.structures import RoundSpec, face_direction, face_normal, face_point, face_width_m
 from reports.rating import WidthClass, crack_class
 
 MAX_LABELLED = 60

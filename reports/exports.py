@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from flightplan.geodesy import enu_to_wgs84
-from pipeline.atomic import write_bytes_atomic
+from core.atomic import write_bytes_atomic
+from geometry.geodesy import enu_to_wgs84
 from reports.rating import WidthClass, crack_class
 from reports.review import Review
 

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from pipeline import __version__
+from core import __version__
 from reports.rating import WidthClass, classify, crack_class, rated_width_mm
 
 TUBE_SIDES = 8

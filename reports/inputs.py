@@ -22,19 +22,19 @@ from typing import Any
 
 from pydantic import TypeAdapter, ValidationError
 
+from core.documents import read_document
+from core.errors import UserError
+from core.workspace import StageName, Workspace
 from flightplan.plan import Plan, read_plan
-from flightplan.spec import BoxSpec, StructureSpec
-from flightplan.structures import RoundSpec
-from pipeline.documents import read_document
-from pipeline.errors import UserError
-from pipeline.job import JobSpec, ReportSpec, load_job
-from pipeline.workspace import Workspace
-from reports.review import REVIEW_FILE, Review, load_review
+from geometry.specs import BoxSpec, StructureSpec
+from geometry.structures import RoundSpec
+from reports.review import Review, load_review
+from reports.spec import ReportJob, ReportSpec
 
 CRACKS_SCHEMA = "towerscan.cracks/1"
 _REQUIRED_CRACK_KEYS = ("id", "length_mm", "max_width_mm", "mean_width_mm", "polyline_m", "widths_mm",
                         "location", "orientation")
-_STATS_SCHEMAS = {"sfm": "towerscan.sfm-stats/1", "mesh": "towerscan.mesh-stats/1"}
+_STATS_SCHEMAS = {StageName.SFM: "towerscan.sfm-stats/1", StageName.MESH: "towerscan.mesh-stats/1"}
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl", ".glb")
 """Mesh files looked for in ``mesh/`` (``mesh.<suffix>`` first, then any, in this order)."""
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
@@ -96,7 +96,7 @@ class ReportInputs:
     cracks_path: Path
     cracks_doc: dict[str, Any]
     review: Review
-    job: JobSpec | None = None
+    job: ReportJob | None = None
     plan: Plan | None = None
     sfm_stats: dict[str, Any] | None = None
     mesh_stats: dict[str, Any] | None = None
@@ -117,7 +117,7 @@ class ReportInputs:
         """The GSD the cracks were measured at (cracks.json, else the plan)."""
         gsd = self.cracks_doc.get("gsd_mm")
         if gsd is None and self.plan is not None:
-            gsd = self.plan.derived.get("gsd_mm")
+            gsd = self.plan.derived.gsd_mm
         return None if gsd is None else float(gsd)
 
     @property
@@ -158,13 +158,13 @@ class ReportInputs:
     @property
     def segmentation_dir(self) -> Path:
         """Where the per-image ``<stem>.features.json`` and ``<stem>.mask.png`` are."""
-        return self.workspace.stage_dir("segmentation")
+        return self.workspace.stage_dir(StageName.SEGMENTATION)
 
     @cached_property
     def image_index(self) -> dict[str, Path]:
         """Source images by file name and by stem: the job's image folders, then ``frames/``."""
-        roots = list(self.job.inputs.image_dirs()) if self.job is not None else []
-        roots.append(self.workspace.stage_dir("frames"))
+        roots = list(self.job.image_dirs) if self.job is not None else []
+        roots.append(self.workspace.stage_dir(StageName.FRAMES))
         index: dict[str, Path] = {}
         for root in roots:
             if not root.is_dir():
@@ -197,10 +197,10 @@ class ReportInputs:
     @cached_property
     def inspection_date(self) -> str | None:
         """The date of the flight: the first ``time_utc`` of the job's flight log, if there is one."""
-        if self.job is None or self.job.inputs.flight_log is None:
+        if self.job is None or self.job.flight_log is None:
             return None
         try:
-            with open(self.job.inputs.flight_log, encoding="utf-8", newline="") as handle:
+            with open(self.job.flight_log, encoding="utf-8", newline="") as handle:
                 first = next(csv.DictReader(handle), None)
         except OSError:
             return None
@@ -214,27 +214,26 @@ def _default_plan(workspace: Workspace) -> Path | None:
     return None
 
 
-def load_inputs(workspace_dir: Path, job: JobSpec | None = None, plan_path: Path | None = None,
+def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Path | None = None,
                 previous_path: Path | None = None) -> ReportInputs:
     """Load a workspace's report inputs.
 
-    ``job`` defaults to the workspace's ``job.yaml``; ``plan_path`` to ``plan.json`` or
-    ``plan/plan.json`` in the workspace; ``previous_path`` to the job's ``report.previous``.
+    ``job``: what the job says (the pipeline reads the workspace's ``job.yaml`` for it; None: no job);
+    ``plan_path`` defaults to ``plan.json`` or ``plan/plan.json`` in the workspace; ``previous_path``
+    to the job's ``report.previous``.
     """
     workspace = Workspace(Path(workspace_dir))
-    cracks_path = workspace.stage_dir("projection") / "cracks.json"
+    cracks_path = workspace.cracks_json
     if not cracks_path.is_file():
         raise UserError(f"{cracks_path}: not found; run the projection stage first")
     cracks_doc = read_cracks(cracks_path)
     missing: list[str] = []
 
-    if job is None and workspace.job_yaml.is_file():
-        job = load_job(workspace.job_yaml)
     if job is None:
         missing.append("job.yaml: no job file; site, inspector and client are blank and the default width "
                        "classes apply")
 
-    review_path = workspace.root / REVIEW_FILE
+    review_path = workspace.review_yaml
     review = (load_review(review_path, {c["id"] for c in cracks_doc["cracks"]}) if review_path.is_file()
               else Review())
 
@@ -246,13 +245,13 @@ def load_inputs(workspace_dir: Path, job: JobSpec | None = None, plan_path: Path
     else:
         missing.append("plan.json: no flight plan; flight figures and planned coverage are not shown")
 
-    for stage in ("sfm", "mesh", "segmentation", "projection"):
-        path = workspace.stage_dir(stage) / "stats.json"
+    for stage in (StageName.SFM, StageName.MESH, StageName.SEGMENTATION, StageName.PROJECTION):
+        path = workspace.stage(stage).stats
         if path.is_file():
             setattr(inputs, f"{stage}_stats", _read_stats(path, _STATS_SCHEMAS.get(stage)))
         else:
             missing.append(f"{stage}/stats.json: not found; its figures are missing from Method and quality")
-    inputs.mesh_path = find_mesh(workspace.stage_dir("mesh"))
+    inputs.mesh_path = find_mesh(workspace.stage_dir(StageName.MESH))
     if inputs.mesh_path is None:
         missing.append("mesh/: no mesh file; the 3D views and model.glb show the cracks only")
     named = sorted({name for crack in inputs.cracks for name in crack.get("images", [])})

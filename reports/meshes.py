@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from pipeline.errors import UserError
+from core.errors import UserError
 
 
 def load_mesh(path: Path) -> trimesh.Trimesh:

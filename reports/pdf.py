@@ -43,9 +43,9 @@ from reportlab.platypus import (
 from reportlab.platypus.tableofcontents import TableOfContents
 from tqdm import tqdm
 
-from flightplan.spec import BoxSpec, FrustumSpec
-from pipeline import __version__
-from pipeline.atomic import atomic_path
+from core import __version__
+from core.atomic import atomic_path
+from geometry.specs import BoxSpec, FrustumSpec
 from reports.compare import Change, counts
 from reports.details import crack_crops, width_plot
 from reports.inputs import ReportInputs
@@ -476,7 +476,7 @@ def _timings(*docs: dict[str, Any] | None) -> str:
 
 def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
     inputs = content.inputs
-    plan = inputs.plan.derived if inputs.plan is not None else None
+    plan = inputs.plan.derived.to_dict() if inputs.plan is not None else None
     sfm, mesh, seg, proj = inputs.sfm_stats, inputs.mesh_stats, inputs.segmentation_stats, inputs.projection_stats
     geo = (sfm or {}).get("georegistration")
     sections = [

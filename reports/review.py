@@ -22,10 +22,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, field_validator
 
-from pipeline.errors import UserError
-from pipeline.yamlio import load_model, read_yaml
-
-REVIEW_FILE = "review.yaml"
+from core.errors import UserError
+from core.yamlio import load_model, read_yaml
 
 
 class ReviewSpec(BaseModel):

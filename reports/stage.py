@@ -1,9 +1,8 @@
 """The ``report`` stage: ``report/report.pdf``, ``model.glb``, ``cracks.csv``, ``cracks.geojson``.
 
-:func:`report` is the plain function (``towerscan report -w WORK/`` calls it); :func:`run`
-is the pipeline stage registered as ``report``. It reads only what earlier stages wrote
-(see :mod:`reports.inputs`) and measures nothing. It does not read the job's input files
-(``reads_inputs=False``): a new ``review.yaml`` is picked up by rerunning the report alone.
+:func:`report` writes the report of a workspace (the pipeline's ``towerscan report -w WORK/``
+and its report stage call it with what the job says). It reads only what earlier stages wrote
+(see :mod:`reports.inputs`) and measures nothing.
 """
 
 from __future__ import annotations
@@ -16,11 +15,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.atomic import atomic_dir, write_bytes_atomic
-from pipeline.job import JobSpec, load_job
-from pipeline.runner import stage_options
-from pipeline.stages import Stage, StageContext, register
-from pipeline.workspace import Workspace
+from core.atomic import atomic_dir, write_bytes_atomic
+from core.workspace import StageName, Workspace
 from reports.compare import Tolerances, compare
 from reports.elevation import elevation_figure, mesh_coverage, plan_coverage, surface_map
 from reports.exports import write_csv, write_geojson
@@ -29,6 +25,7 @@ from reports.inputs import ReportInputs, load_inputs
 from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
 from reports.rating import severity_key, width_classes
+from reports.spec import ReportJob
 from reports.views3d import views_figure
 
 log = logging.getLogger("towerscan.report")
@@ -124,32 +121,18 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) ->
     return written
 
 
-def report(workspace_dir: Path, out_dir: Path | None = None, job: JobSpec | None = None,
-           options: ReportOptions | None = None) -> list[Path]:
-    """Write the report of a job's workspace; return the paths written.
+def report(workspace_dir: Path, job: ReportJob | None, options: ReportOptions, out_dir: Path | None = None,
+           atomic: bool = True) -> list[Path]:
+    """Write the report of a workspace into ``out_dir`` (default ``WORK/report/``); return the paths written.
 
-    ``out_dir`` defaults to ``WORK/report/`` and is replaced whole (never left half-written);
-    ``job`` to ``WORK/job.yaml``; ``options`` to the job's ``stages.report`` options.
+    ``atomic``: the folder is replaced whole (never left half-written); the runner, which writes into a
+    temporary folder of its own, passes False.
     """
     workspace = Workspace(Path(workspace_dir))
-    out_dir = Path(out_dir) if out_dir is not None else workspace.stage_dir("report")
-    if job is None and workspace.job_yaml.is_file():
-        job = load_job(workspace.job_yaml)
-    if options is None:
-        options = stage_options(job, REPORT_STAGE) if job is not None else ReportOptions()
+    out_dir = Path(out_dir) if out_dir is not None else workspace.stage_dir(StageName.REPORT)
     inputs = load_inputs(workspace.root, job=job, plan_path=_resolve(options.plan, workspace.root))
+    if not atomic:
+        return write_report(inputs, out_dir, options)
     with atomic_dir(out_dir) as tmp:
         written = write_report(inputs, tmp, options)
     return [out_dir / path.name for path in written]
-
-
-def run(context: StageContext) -> list[Path]:
-    """The pipeline stage: the report of the context's workspace, into the runner's output folder."""
-    options = context.options
-    assert isinstance(options, ReportOptions)
-    inputs = load_inputs(context.workspace.root, job=context.job,
-                         plan_path=_resolve(options.plan, context.workspace.root))
-    return write_report(inputs, context.out_dir, options)
-
-
-REPORT_STAGE = register(Stage("report", ReportOptions, run, reads_inputs=False, needs=("projection",)))

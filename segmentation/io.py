@@ -4,7 +4,7 @@ Outputs per image (``<stem>`` = file name without extension):
 - ``<stem>.mask.png``: 8-bit, image size, 255 = crack;
 - ``<stem>.grid.png``: 16-bit, one pixel per grid cell, round(p × 65535);
 - ``<stem>.features.json``: schema ``towerscan.features/1``.
-Every file is written atomically (``pipeline.atomic``).
+Every file is written atomically (``core.atomic``).
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.atomic import write_bytes_atomic, write_json_atomic
-from pipeline.errors import UserError
+from core.atomic import write_bytes_atomic, write_json_atomic
+from core.errors import UserError
 
 #: File endings read as images (lower case).
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")

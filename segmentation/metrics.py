@@ -13,7 +13,7 @@
   the mask) counts when at least half its pixels lie within the tolerance of a joint
   band and not within the tolerance of a true crack. A crack that merely crosses a
   joint, or a true crack running inside one, is not counted. Needs joint masks
-  (``flightplan.sim.joint_masks``) and truth masks.
+  (``simulator.joint_masks``) and truth masks.
 - Width error (seed 002 reports 0.06 mm, 18.8 %; seeds 000/001 −3.9…40.65 %): every
   width pair of ``features.json`` whose skeleton point lies within the tolerance of a
   true crack centre line is compared with the true width there (``towerscan.sim-widths/1``
@@ -25,14 +25,14 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.errors import UserError
+from core.errors import UserError
 from segmentation.data import read_yolo_boxes
 from segmentation.io import read_grid
 from segmentation.tiling import GridGeometry
@@ -118,7 +118,7 @@ JOINT_FRACTION = 0.5
 WIDTH_RANGE_PX = (2.0, 10.0)
 """True widths (px) over which the headline width error is taken (issue #6: 2–10 px)."""
 WIDTHS_SCHEMA = "towerscan.sim-widths/1"
-"""The simulator's true centre lines and widths per image (``flightplan.sim.joint_masks``)."""
+"""The simulator's true centre lines and widths per image (``simulator.joint_masks``)."""
 LINE_STEP_PX = 0.25
 """Truth lines are resampled this finely, so the nearest sample is within 1/8 px of the nearest line point."""
 
@@ -161,7 +161,7 @@ def true_widths_at(points_px: np.ndarray, lines: list[dict], max_distance_px: fl
     """True width (px) at the nearest point of the truth lines for each point (n, 2); NaN beyond ``max_distance_px``.
 
     Between two vertices the width is linear along the line, as the simulator renders it
-    (``flightplan.sim.cracks``: width linear between points).
+    (``simulator.cracks``: width linear between points).
     """
     points_px = np.asarray(points_px, float).reshape(-1, 2)
     samples, widths = [], []
@@ -269,7 +269,7 @@ def evaluate_seg(
       and the figures of :func:`width_summary` (``width_err_px_median``, ``width_pairs_matched``, …).
 
     Both folders default to ``joints/`` and ``widths/`` beside ``truth_dir`` when they
-    exist: the layout ``flightplan.sim.joint_masks.write_seg_truth`` writes next to the
+    exist: the layout ``simulator.joint_masks.write_seg_truth`` writes next to the
     simulator's ``truth/masks/``. Without them the keys are absent.
     """
     out_dir, truth_dir = Path(out_dir), Path(truth_dir)
@@ -277,13 +277,7 @@ def evaluate_seg(
     feature_files = sorted(out_dir.glob("*.features.json"))
     if not feature_files:
         raise UserError(f"{out_dir}: no *.features.json files (run segment first)")
-    scores, labels, per_image, missing = [], [], [], []
-    grid_counts, strict, tolerant = Counts(), Counts(), Counts()
-    dice_values = []
-    joint_images = joint_count = 0
-    joint_px = [0, 0]  # joint pixels away from true cracks: flagged as crack, all
-    width_images, width_pairs = 0, 0
-    measured_all, true_all = [], []
+    tally = _SegTally(grid_threshold, tolerance_px, width_range_px, joint_fraction)
     for path in feature_files:
         doc = json.loads(path.read_text())
         stem = path.name[: -len(".features.json")]
@@ -292,67 +286,119 @@ def evaluate_seg(
         height, width = doc["height_px"], doc["width_px"]
         mask, grid_truth = _truth_for(truth_dir, stem, height, width, geometry)
         if grid_truth is None:
-            missing.append(stem)
+            tally.missing.append(stem)
             continue
-        probs = read_grid(out_dir / f"{stem}.grid.png")
-        scores.append(probs.ravel())
-        labels.append(grid_truth.ravel())
-        c = pixel_counts(probs >= grid_threshold, grid_truth)
-        grid_counts += c
-        dice_values.append(c.scores()["f1"])
-        row = {"image": stem, "grid_dice": dice_values[-1]}
+        row = tally.add_grid(stem, read_grid(out_dir / f"{stem}.grid.png"), grid_truth)
         pred = None
         if mask is not None:
             pred = cv2.imread(str(out_dir / f"{stem}.mask.png"), cv2.IMREAD_GRAYSCALE) > 127
-            s, t = pixel_counts(pred, mask), pixel_counts(pred, mask, tolerance_px)
-            strict += s
-            tolerant += t
-            row.update(pixel_f1=s.scores()["f1"], pixel_f1_tolerant=t.scores()["f1"])
+            tally.add_pixels(row, pred, mask)
         joint_path = joints_dir / f"{stem}.png" if joints_dir else None
         if pred is not None and joint_path is not None and joint_path.exists():
-            joints = cv2.imread(str(joint_path), cv2.IMREAD_GRAYSCALE)
-            if joints is None or joints.shape != (height, width):
-                raise UserError(f"{joint_path}: joint mask unreadable or not {width}×{height}")
-            joints = joints > 127
-            n = joint_false_cracks(pred, joints, mask, tolerance_px, joint_fraction)
-            joint_images += 1
-            joint_count += n
-            row["joint_false_cracks"] = n
-            # Pixel share as well: a detector whose false positives merge into large blobs (Otsu on
-            # stained concrete) has few components "mostly on a joint" yet may flag the whole joint.
-            free = joints & ~near(mask, tolerance_px)
-            joint_px[0] += int(np.count_nonzero(free & pred))
-            joint_px[1] += int(np.count_nonzero(free))
+            tally.add_joints(row, pred, mask, _read_joints(joint_path, width, height))
         width_path = widths_dir / f"{stem}.json" if widths_dir else None
         if width_path is not None and width_path.exists():
-            measured, true = width_pairs_against_truth(doc, read_width_truth(width_path, width, height), tolerance_px)
-            width_images += 1
-            width_pairs += sum(len(seg["pairs"]) for seg in doc["segments"])
-            measured_all.append(measured)
-            true_all.append(true)
-            in_range = (true >= width_range_px[0]) & (true <= width_range_px[1])
-            row["width_pairs_matched"] = int(in_range.sum())
-            if in_range.any():
-                row["width_err_px_median"] = round(float(np.median(np.abs(measured - true)[in_range])), 4)
-        per_image.append(row)
-    result: dict = {
-        "images": len(per_image),
-        "grid": {
-            "ap": average_precision(np.concatenate(scores), np.concatenate(labels)) if scores else float("nan"),
-            "dice": grid_counts.scores()["f1"],
-            "dice_mean": float(np.mean(dice_values)) if dice_values else float("nan"),
-            "threshold": grid_threshold,
-        },
-        "per_image": per_image,
-        "missing_truth": missing,
-    }
-    if strict.truth or strict.pred:
-        result["pixel"] = {"strict": strict.scores(), "tolerant": tolerant.scores(), "tolerance_px": tolerance_px}
-    if joint_images:
-        result.update(joint_images=joint_images, joint_false_cracks=joint_count,
-                      joint_false_cracks_per_10_images=round(10.0 * joint_count / joint_images, 4),
-                      joint_flagged_fraction=round(joint_px[0] / joint_px[1], 4) if joint_px[1] else None)
-    if width_images:
-        result.update(width_images=width_images, width_pairs=width_pairs,
-                      **width_summary(np.concatenate(measured_all), np.concatenate(true_all), width_range_px))
-    return result
+            tally.add_widths(row, doc, read_width_truth(width_path, width, height))
+        tally.per_image.append(row)
+    return tally.result()
+
+
+def _read_joints(path: Path, width: int, height: int) -> np.ndarray:
+    joints = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if joints is None or joints.shape != (height, width):
+        raise UserError(f"{path}: joint mask unreadable or not {width}×{height}")
+    return joints > 127
+
+
+@dataclass
+class _SegTally:
+    """The counts :func:`evaluate_seg` sums over the images, one ``add_*`` per kind of truth."""
+
+    grid_threshold: float
+    tolerance_px: float
+    width_range_px: tuple[float, float]
+    joint_fraction: float
+    scores: list[np.ndarray] = field(default_factory=list)
+    labels: list[np.ndarray] = field(default_factory=list)
+    grid_counts: Counts = field(default_factory=Counts)
+    dice_values: list[float] = field(default_factory=list)
+    strict: Counts = field(default_factory=Counts)
+    tolerant: Counts = field(default_factory=Counts)
+    joint_images: int = 0
+    joint_count: int = 0
+    joint_px: list[int] = field(default_factory=lambda: [0, 0])
+    """Joint pixels away from true cracks: flagged as crack, all."""
+    width_images: int = 0
+    width_pairs: int = 0
+    measured_all: list[np.ndarray] = field(default_factory=list)
+    true_all: list[np.ndarray] = field(default_factory=list)
+    per_image: list[dict] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+    def add_grid(self, stem: str, probs: np.ndarray, grid_truth: np.ndarray) -> dict:
+        """The confidence grid against the cell truth; returns the image's row."""
+        self.scores.append(probs.ravel())
+        self.labels.append(grid_truth.ravel())
+        counts = pixel_counts(probs >= self.grid_threshold, grid_truth)
+        self.grid_counts += counts
+        self.dice_values.append(counts.scores()["f1"])
+        return {"image": stem, "grid_dice": self.dice_values[-1]}
+
+    def add_pixels(self, row: dict, pred: np.ndarray, mask: np.ndarray) -> None:
+        """The mask against the truth mask, strict and within the tolerance."""
+        strict, tolerant = pixel_counts(pred, mask), pixel_counts(pred, mask, self.tolerance_px)
+        self.strict += strict
+        self.tolerant += tolerant
+        row.update(pixel_f1=strict.scores()["f1"], pixel_f1_tolerant=tolerant.scores()["f1"])
+
+    def add_joints(self, row: dict, pred: np.ndarray, mask: np.ndarray, joints: np.ndarray) -> None:
+        """False cracks on joints, as components and as a share of the joints' pixels."""
+        n = joint_false_cracks(pred, joints, mask, self.tolerance_px, self.joint_fraction)
+        self.joint_images += 1
+        self.joint_count += n
+        row["joint_false_cracks"] = n
+        # Pixel share as well: a detector whose false positives merge into large blobs (Otsu on
+        # stained concrete) has few components "mostly on a joint" yet may flag the whole joint.
+        free = joints & ~near(mask, self.tolerance_px)
+        self.joint_px[0] += int(np.count_nonzero(free & pred))
+        self.joint_px[1] += int(np.count_nonzero(free))
+
+    def add_widths(self, row: dict, doc: dict, truth: list[dict]) -> None:
+        """The feature pairs' widths against the simulator's width truth."""
+        measured, true = width_pairs_against_truth(doc, truth, self.tolerance_px)
+        self.width_images += 1
+        self.width_pairs += sum(len(seg["pairs"]) for seg in doc["segments"])
+        self.measured_all.append(measured)
+        self.true_all.append(true)
+        in_range = (true >= self.width_range_px[0]) & (true <= self.width_range_px[1])
+        row["width_pairs_matched"] = int(in_range.sum())
+        if in_range.any():
+            row["width_err_px_median"] = round(float(np.median(np.abs(measured - true)[in_range])), 4)
+
+    def result(self) -> dict:
+        """The document :func:`evaluate_seg` returns."""
+        result: dict = {
+            "images": len(self.per_image),
+            "grid": {
+                "ap": (average_precision(np.concatenate(self.scores), np.concatenate(self.labels)) if self.scores
+                       else float("nan")),
+                "dice": self.grid_counts.scores()["f1"],
+                "dice_mean": float(np.mean(self.dice_values)) if self.dice_values else float("nan"),
+                "threshold": self.grid_threshold,
+            },
+            "per_image": self.per_image,
+            "missing_truth": self.missing,
+        }
+        if self.strict.truth or self.strict.pred:
+            result["pixel"] = {"strict": self.strict.scores(), "tolerant": self.tolerant.scores(),
+                               "tolerance_px": self.tolerance_px}
+        if self.joint_images:
+            result.update(joint_images=self.joint_images, joint_false_cracks=self.joint_count,
+                          joint_false_cracks_per_10_images=round(10.0 * self.joint_count / self.joint_images, 4),
+                          joint_flagged_fraction=(round(self.joint_px[0] / self.joint_px[1], 4) if self.joint_px[1]
+                                                  else None))
+        if self.width_images:
+            result.update(width_images=self.width_images, width_pairs=self.width_pairs,
+                          **width_summary(np.concatenate(self.measured_all), np.concatenate(self.true_all),
+                                          self.width_range_px))
+        return result

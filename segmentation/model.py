@@ -28,8 +28,8 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from pipeline.atomic import atomic_path
-from pipeline.errors import UserError
+from core.atomic import atomic_path
+from core.errors import UserError
 
 #: Total downsampling: four stride-2 stages after a stride-1 stem.
 STRIDE = 16

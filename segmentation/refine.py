@@ -24,22 +24,24 @@ say so where they are defined.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 from skimage.filters import threshold_otsu
 
-from pipeline.stats import mad_sigma
+from core.stats import mad_sigma
 from segmentation.tiling import GridGeometry
 from segmentation.valley import drop_steps
 
 
-@dataclass(frozen=True, kw_only=True)
-class RefineConfig:
+class RefineConfig(BaseModel):
     """Thresholds of the refinement chain; lengths in grid cells or pixels as named."""
 
-    grid_threshold: float = 0.5
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    grid_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.5
     """Cell confidence at or above which a cell starts an AOI component (seed: 0.5)."""
     grid_low_threshold: float = 0.3
     """Hysteresis (as Canny's): cells at or above this join the AOI when connected to a starting cell.
@@ -395,27 +397,12 @@ SPAN_FRACTION = 0.7
 """Share of the image's width (height) a tracked joint must cross."""
 
 
-def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: float,
-                 max_rms_px: float | None = None) -> np.ndarray:
-    """The band a straight stretch ``seed`` of a joint belongs to, followed to the image's edges.
-
-    Seen off-centre, a horizontal joint on a tower is a conic in the image, not a line: the
-    opening finds its flattest stretch only. From each end of that stretch the band is
-    tracked column by column (rows, for ``axis`` 0) through the ``dark`` mask: the next
-    centre is predicted from the local slope and taken as the mean of the dark pixels
-    within half a band of it; the track ends after a band's length without any. A track that
-    crosses less than ``SPAN_FRACTION`` of the image, or strays from a smooth cubic by more
-    than ``max_rms_px`` (RMS; None: half a band, at least 1.5 px), is not a joint's (nothing is
-    returned).
-    """
-    if axis == 0:  # vertical: the same on the transposed image
-        return _band_across(seed.T, dark.T, 1, thickness_px, max_rms_px).T
-    rows, cols = np.nonzero(seed)
-    first, last = int(cols.min()), int(cols.max())
-    centre = {int(c): float(rows[cols == c].mean()) for c in np.unique(cols)}
-    half = thickness_px / 2 + 1.0
+def _track_band(centre: dict[int, float], dark: np.ndarray, half: float, window: int) -> None:
+    """Extend ``centre`` (column -> band centre row) from its first and last column, column by column, through
+    the ``dark`` mask: the next centre is predicted from the local slope and taken as the mean of the dark
+    pixels within ``half`` of it; a track ends after ``window`` columns without any."""
     height, width = dark.shape
-    window = max(5, int(round(4 * thickness_px)))
+    first, last = min(centre), max(centre)
     for step, start in ((1, last + 1), (-1, first - 1)):
         misses, column = 0, start
         while 0 <= column < width and misses < window:
@@ -434,6 +421,28 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
             else:
                 misses += 1
             column += step
+
+
+def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: float,
+                 max_rms_px: float | None = None) -> np.ndarray:
+    """The band a straight stretch ``seed`` of a joint belongs to, followed to the image's edges.
+
+    Seen off-centre, a horizontal joint on a tower is a conic in the image, not a line: the
+    opening finds its flattest stretch only. From each end of that stretch the band is
+    tracked column by column (rows, for ``axis`` 0) through the ``dark`` mask: the next
+    centre is predicted from the local slope and taken as the mean of the dark pixels
+    within half a band of it; the track ends after a band's length without any. A track that
+    crosses less than ``SPAN_FRACTION`` of the image, or strays from a smooth cubic by more
+    than ``max_rms_px`` (RMS; None: half a band, at least 1.5 px), is not a joint's (nothing is
+    returned).
+    """
+    if axis == 0:  # vertical: the same on the transposed image
+        return _band_across(seed.T, dark.T, 1, thickness_px, max_rms_px).T
+    rows, cols = np.nonzero(seed)
+    centre = {int(c): float(rows[cols == c].mean()) for c in np.unique(cols)}
+    half = thickness_px / 2 + 1.0
+    height, width = dark.shape
+    _track_band(centre, dark, half, max(5, int(round(4 * thickness_px))))
     band = np.zeros(dark.shape, np.uint8)
     columns = np.array(sorted(centre), dtype=float)
     path = np.array([centre[int(c)] for c in columns])

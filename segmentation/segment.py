@@ -17,18 +17,20 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
-from pipeline.atomic import write_json_atomic
-from pipeline.errors import UserError
-from pipeline.fanout import fan_out, in_ray_task
+from core.atomic import write_json_atomic
+from core.errors import UserError
+from core.fanout import fan_out, in_ray_task
+from core.workspace import STATS_JSON
 from segmentation.io import FEATURES_SCHEMA, IMAGE_SUFFIXES, read_gray, write_features, write_grid, write_mask
 from segmentation.model import STRIDE, GridNet, fuse_for_inference, load_checkpoint, native_input_px, resolve_device
 from segmentation.refine import RefineConfig, otsu_in_aoi, pixel_filter, refine
@@ -41,26 +43,28 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gridnet_cpu.pt"
 STATS_SCHEMA = "towerscan.segmentation-stats/1"
 
 
-@dataclass(frozen=True, kw_only=True)
-class SegmentConfig:
-    """Options of the segmentation stage."""
+class SegmentConfig(BaseModel):
+    """How images are segmented: the network and its tiling, the refinement, the skeleton and the widths."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
     mode: Literal["cnn", "otsu"] = "cnn"
-    """``cnn``: the seed 002 chain; ``otsu``: baseline, Otsu over the whole image (no network)."""
+    """``cnn``: the grid CNN and the refinement of seed 002; ``otsu``: the baseline, Otsu over the whole
+    image (no network)."""
     weights: Path = DEFAULT_WEIGHTS
-    patch_px: tuple[int, int] = DEFAULT_PATCH_PX
-    batch_size: int = 8
+    """A checkpoint of ``towerscan train``; default the shipped CPU model."""
+    patch_px: tuple[Annotated[int, Field(gt=0)], Annotated[int, Field(gt=0)]] = DEFAULT_PATCH_PX
+    batch_size: Annotated[int, Field(ge=1)] = 8
     device: str = "auto"
-    flip_average_above: float | None = FLIP_AVERAGE_ABOVE
-    """Patches whose grid reaches this confidence get the mean grid of the patch and its three flips
-    (``tiling.predict_grid``); None never averages, 0 averages every patch (4× the network's time)."""
-    refine: RefineConfig = field(default_factory=RefineConfig)
-    widths: WidthConfig = field(default_factory=WidthConfig)
-    min_spur_px: float = 10.0
-    border_px: int = 20
+    flip_average_above: Annotated[float, Field(ge=0)] | None = FLIP_AVERAGE_ABOVE
+    """Patches whose CNN grid reaches this confidence get the mean grid of the patch and its three flips,
+    a steadier confidence (the quay-wall test tiles: grid AP 0.780 → 0.805; ``tiling.predict_grid``);
+    null: never, 0: every patch (4× the network's time)."""
+    refine: RefineConfig = RefineConfig()
+    widths: WidthConfig = WidthConfig()
+    min_spur_px: Annotated[float, Field(ge=0)] = 10.0
+    border_px: Annotated[int, Field(ge=0)] = 20
     """Skeleton trimming at the image border (seed 000: 20 px)."""
-    overwrite: bool = False
-    progress: bool = True
 
 
 def collect_images(images: list[Path] | Path) -> tuple[list[Path], bool]:
@@ -180,6 +184,8 @@ class SegmentBatch:
     out_dir: Path
     config: SegmentConfig
     explicit: bool = False
+    overwrite: bool = False
+    progress: bool = True
 
 
 @dataclass
@@ -196,16 +202,16 @@ class BatchResult:
 def segment_batch(batch: SegmentBatch) -> BatchResult:
     """Segment ``batch.files`` into ``batch.out_dir``: the per-image work of :func:`segment`.
 
-    A module-level function of one argument, so that :func:`pipeline.fanout.fan_out` can run
+    A module-level function of one argument, so that :func:`core.fanout.fan_out` can run
     batches as Ray tasks; each loads the model once.
     """
     config, out_dir = batch.config, batch.out_dir
     model, model_json = _model_info(config)
     device = resolve_device(config.device)
     result = BatchResult(model_json)
-    for path in tqdm(batch.files, desc="segment", unit="img", disable=None if config.progress else True):
+    for path in tqdm(batch.files, desc="segment", unit="img", disable=None if batch.progress else True):
         outputs = [out_dir / f"{path.stem}{s}" for s in (".mask.png", ".grid.png", ".features.json")]
-        if not config.overwrite and all(p.exists() for p in outputs):
+        if not batch.overwrite and all(p.exists() for p in outputs):
             result.reused.append(path.name)
             result.per_image.append(_reused_row(path.name, outputs[0], outputs[2]))
             continue
@@ -226,8 +232,10 @@ def segment_batch(batch: SegmentBatch) -> BatchResult:
 
 
 def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | None = None,
-            images_per_task: int = 16) -> Path:
+            images_per_task: int = 16, overwrite: bool = False, progress: bool = True) -> Path:
     """Segment images (a folder, one file, or a list of files) into ``out_dir``; returns ``out_dir``.
+
+    ``overwrite``: recompute images whose outputs exist (else they are reused); ``progress``: a bar.
 
     In a Ray task (the Ray executor's segmentation stage) the images go out as Ray tasks of
     ``images_per_task`` each, which asks for a GPU where the cluster has one; elsewhere they
@@ -239,7 +247,8 @@ def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | No
     _require_weights(config)
     started = time.monotonic()
     per_task = images_per_task if in_ray_task() else max(1, len(files))
-    batches = [SegmentBatch(files[i:i + per_task], out_dir, config, explicit) for i in range(0, len(files), per_task)]
+    batches = [SegmentBatch(files[i:i + per_task], out_dir, config, explicit, overwrite, progress)
+               for i in range(0, len(files), per_task)]
     results = fan_out(segment_batch, batches, num_gpus=1.0 if config.mode == "cnn" else 0.0, name="segment")
     per_image = [row for result in results for row in result.per_image]
     skipped = [row for result in results for row in result.skipped]
@@ -258,8 +267,8 @@ def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | No
         "per_image": per_image,
         "skipped": skipped,
         "reused": reused,
-        "config": json.loads(json.dumps(asdict(config), default=str)),
+        "config": config.model_dump(mode="json"),
         "timings_s": {"total": round(time.monotonic() - started, 3)},
     }
-    write_json_atomic(out_dir / "stats.json", stats_doc)
+    write_json_atomic(out_dir / STATS_JSON, stats_doc)
     return out_dir

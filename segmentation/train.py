@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch.optim.swa_utils import AveragedModel
 
-from pipeline.atomic import atomic_path, write_json_atomic
+from core.atomic import atomic_path, write_json_atomic
 from segmentation.data import GridDataset, mask_samples, split, yolo_samples
 from segmentation.metrics import average_precision, dice
 from segmentation.model import (
@@ -139,14 +139,8 @@ def evaluate(model: torch.nn.Module, sets: dict[str, GridDataset], device: torch
     }
 
 
-def train(config: TrainConfig, resume: bool = True) -> Path:
-    """Run (or resume) training; returns the path of the best EMA checkpoint (``best.pt``)."""
-    out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
-    device = resolve_device(config.device)
+def _datasets(config: TrainConfig, out: Path) -> tuple[dict[str, list], GridDataset, dict[str, GridDataset]]:
+    """The split (recorded in ``split.json``), the training set, and a validation set per source."""
     samples = [s for r in config.yolo_roots for s in yolo_samples(r)] + [
         s for r in config.mask_roots for s in mask_samples(r)
     ]
@@ -159,11 +153,46 @@ def train(config: TrainConfig, resume: bool = True) -> Path:
         source: GridDataset([v for v in sets["val"] if v.source == source], train=False)
         for source in sorted({v.source for v in sets["val"]})
     }
+    return sets, train_set, val_sets
+
+
+def _new_model(config: TrainConfig, device: torch.device) -> GridNet:
+    """The network to train: the configured width and input, from ``init_weights`` when given."""
     input_px = native_input_px(DEFAULT_PATCH_PX) if config.native else GridNetConfig().input_px
     model = GridNet(GridNetConfig(width=config.width, input_px=input_px))
     if config.init_weights:
         model.load_state_dict(load_checkpoint(config.init_weights)[0].state_dict())
-    model = model.to(device)
+    return model.to(device)
+
+
+def _train_epoch(model: GridNet, ema: AveragedModel, optimizer: torch.optim.Optimizer, train_set: GridDataset,
+                 epoch: int, config: TrainConfig, device: torch.device) -> float:
+    """One pass over the epoch's draws (cosine learning rate per step, EMA after each); the mean loss."""
+    model.train()
+    steps_per_epoch = max(1, math.ceil(train_set.draws_per_epoch / config.batch_size))
+    losses = []
+    for step, (x, y) in enumerate(train_set.batches(config.batch_size)):
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(epoch + step / steps_per_epoch, config)
+        loss = focal_dice_loss(model.logits(x.to(device)), y.to(device), config.focal_alpha, config.focal_gamma)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        ema.update_parameters(model)
+        losses.append(loss.item())
+    return float(np.mean(losses))
+
+
+def train(config: TrainConfig, resume: bool = True) -> Path:
+    """Run (or resume) training; returns the path of the best EMA checkpoint (``best.pt``)."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    device = resolve_device(config.device)
+    sets, train_set, val_sets = _datasets(config, out)
+    model = _new_model(config, device)
     ema = make_ema(model, config)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     start_epoch, best_ap, history = 0, -1.0, []
@@ -174,56 +203,24 @@ def train(config: TrainConfig, resume: bool = True) -> Path:
         ema.load_state_dict(state["ema"])
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, best_ap, history = state["epoch"], state["best_ap"], state["history"]
-    steps_per_epoch = max(1, math.ceil(train_set.draws_per_epoch / config.batch_size))
     started = time.monotonic()
     for epoch in range(start_epoch, config.epochs):
-        model.train()
-        losses = []
-        for step, (x, y) in enumerate(train_set.batches(config.batch_size)):
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(epoch + step / steps_per_epoch, config)
-            loss = focal_dice_loss(model.logits(x.to(device)), y.to(device), config.focal_alpha, config.focal_gamma)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            ema.update_parameters(model)
-            losses.append(loss.item())
+        loss = _train_epoch(model, ema, optimizer, train_set, epoch, config, device)
         val = evaluate(ema.module, val_sets, device)
-        history.append(
-            {
-                "epoch": epoch + 1,
-                "loss": float(np.mean(losses)),
-                "val_ap": val["ap"],
-                "val_dice": val["dice"],
-                "val_ap_by_source": val["ap_by_source"],
-                "lr": optimizer.param_groups[0]["lr"],
-                "elapsed_s": time.monotonic() - started,
-            }
-        )
+        history.append({"epoch": epoch + 1, "loss": loss, "val_ap": val["ap"], "val_dice": val["dice"],
+                        "val_ap_by_source": val["ap_by_source"], "lr": optimizer.param_groups[0]["lr"],
+                        "elapsed_s": time.monotonic() - started})
         print(json.dumps(history[-1]), flush=True)
         if val["ap"] > best_ap:
             best_ap = val["ap"]
             save_checkpoint(out / "best.pt", ema.module, {"epoch": epoch + 1, "val": val, "train": _jsonable(config)})
         with atomic_path(last_path) as tmp:
-            torch.save(
-                {
-                    "model": model.state_dict(),
-                    "ema": ema.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "epoch": epoch + 1,
-                    "best_ap": best_ap,
-                    "history": history,
-                },
-                tmp,
-            )
+            torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
+                        "epoch": epoch + 1, "best_ap": best_ap, "history": history}, tmp)
         if config.max_minutes and time.monotonic() - started > 60 * config.max_minutes:
             break
-    report = {
-        "config": _jsonable(config),
-        "samples": {k: len(v) for k, v in sets.items()},
-        "history": history,
-        "best_val_ap": best_ap,
-    }
+    report = {"config": _jsonable(config), "samples": {k: len(v) for k, v in sets.items()}, "history": history,
+              "best_val_ap": best_ap}
     write_json_atomic(out / "train_report.json", report)
     return out / "best.pt"
 

@@ -25,14 +25,16 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 from scipy.ndimage import map_coordinates
 
 from segmentation.skeleton import Segment
 
 
-@dataclass(frozen=True, kw_only=True)
-class WidthConfig:
+class WidthConfig(BaseModel):
     """Options of the width measurement."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
     tangent_half_window: int = 4
     """Skeleton points on each side used for the tangent."""
@@ -102,36 +104,27 @@ def _interpolated(prof: np.ndarray, level: np.ndarray, above: np.ndarray, below:
     return above + (below - above) * t
 
 
-def measure_segment(
-    gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, segment: Segment, config: WidthConfig
-) -> list[WidthPair]:
-    """Width pairs along one skeleton segment, all its profiles sampled at once.
-
-    Points closer to a free end than the local half-width are skipped: there the
-    skeleton runs into the crack tip's cusp (seed 000's "end trimming") and the normal
-    no longer crosses the crack. Per profile: the run of mask samples around the
-    skeleton point, the surface level (median of samples beyond that run + 1 px), the
-    darkest sample within the run, and the half-contrast crossings on either side of it.
-    """
-    px = segment.pixels
-    tang = tangents(px, config.tangent_half_window)
-    dist = distance[px[:, 0], px[:, 1]]
-    skip = int(np.ceil(np.median(dist)))
-    idx = np.arange(skip if segment.start_is_end else 0, len(px) - (skip if segment.stop_is_end else 0))
-    idx = idx[:: config.pair_every]
-    if len(idx) == 0:
-        return []
-    r, c = px[idx, 0].astype(float), px[idx, 1].astype(float)
-    normal = np.stack([-tang[idx, 1], tang[idx, 0]], axis=1)  # (drow, dcol) ⟂ tangent
-    step = config.step_px
-    reach = min(config.max_half_width_px, 3.0 * max(float(dist[idx].max()), 1.0) + 3.0)
-    s = np.arange(-reach, reach + step / 2, step)
-    n, n_s, centre = len(idx), len(s), len(s) // 2
+def _profiles(gray: np.ndarray, mask: np.ndarray, r: np.ndarray, c: np.ndarray, normal: np.ndarray,
+              s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Darkness (1 - gray, bilinear) and the mask (nearest) sampled at offsets ``s`` along each normal;
+    (n, len(s)) each."""
+    n, n_s = len(r), len(s)
     rows = r[:, None] + s[None, :] * normal[:, :1]  # array index coordinates of pixel centres
     cols = c[:, None] + s[None, :] * normal[:, 1:]
     coords = [rows.ravel(), cols.ravel()]
     prof = 1.0 - map_coordinates(gray, coords, order=1, mode="nearest").reshape(n, n_s)  # darkness
     inside = map_coordinates(mask.astype(np.float32), coords, order=0, mode="constant").reshape(n, n_s) > 0.5
+    return prof, inside
+
+
+def _half_contrast_edges(prof: np.ndarray, inside: np.ndarray, s: np.ndarray, step: float,
+                         min_contrast: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per profile, the offsets of the two edges and whether they came from the profile (else the mask).
+
+    The run of mask samples around the centre, the surface level (median of the samples beyond that run
+    + 1 px), the darkest sample within the run, and the half-contrast crossings on either side of it."""
+    n, n_s = prof.shape
+    centre = n_s // 2
 
     def run(side: np.ndarray) -> np.ndarray:  # inside samples in a row from the centre outwards
         return np.where(side.all(1), side.shape[1], np.argmax(~side, axis=1))
@@ -152,14 +145,41 @@ def measure_segment(
     left, right = below & (j < peak[:, None]), below & (j > peak[:, None])
     a = n_s - 1 - np.argmax(left[:, ::-1], axis=1)  # nearest sample below the level, left of the peak
     b = np.argmax(right, axis=1)  # and right of it
-    ok = np.isfinite(background) & (contrast >= config.min_contrast) & left.any(1) & right.any(1)
+    ok = np.isfinite(background) & (contrast >= min_contrast) & left.any(1) & right.any(1)
     a_pos = _interpolated(prof, level, np.minimum(a + 1, n_s - 1), a)
     b_pos = _interpolated(prof, level, np.maximum(b - 1, 0), b)
     # Fallback: the mask boundary, half a step beyond the last inside sample.
     e_lo = np.where(ok, s[0] + a_pos * step, s[lo] - step / 2)
     e_hi = np.where(ok, s[0] + b_pos * step, s[hi] + step / 2)
+    return e_lo, e_hi, ok
+
+
+def measure_segment(
+    gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, segment: Segment, config: WidthConfig
+) -> list[WidthPair]:
+    """Width pairs along one skeleton segment, all its profiles sampled at once.
+
+    Points closer to a free end than the local half-width are skipped: there the
+    skeleton runs into the crack tip's cusp (seed 000's "end trimming") and the normal
+    no longer crosses the crack. The edges of each profile: :func:`_half_contrast_edges`.
+    """
+    px = segment.pixels
+    tang = tangents(px, config.tangent_half_window)
+    dist = distance[px[:, 0], px[:, 1]]
+    skip = int(np.ceil(np.median(dist)))
+    idx = np.arange(skip if segment.start_is_end else 0, len(px) - (skip if segment.stop_is_end else 0))
+    idx = idx[:: config.pair_every]
+    if len(idx) == 0:
+        return []
+    r, c = px[idx, 0].astype(float), px[idx, 1].astype(float)
+    normal = np.stack([-tang[idx, 1], tang[idx, 0]], axis=1)  # (drow, dcol) ⟂ tangent
+    step = config.step_px
+    reach = min(config.max_half_width_px, 3.0 * max(float(dist[idx].max()), 1.0) + 3.0)
+    s = np.arange(-reach, reach + step / 2, step)
+    prof, inside = _profiles(gray, mask, r, c, normal, s)
+    e_lo, e_hi, ok = _half_contrast_edges(prof, inside, s, step, config.min_contrast)
     pairs = []
-    for k in range(n):
+    for k in range(len(idx)):
         u, v = c[k] + 0.5, r[k] + 0.5
         e0 = (u + e_lo[k] * normal[k, 1], v + e_lo[k] * normal[k, 0])
         e1 = (u + e_hi[k] * normal[k, 1], v + e_hi[k] * normal[k, 0])

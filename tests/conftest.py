@@ -18,8 +18,8 @@ import pytest
 
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
+from simulator.simulate import simulate
 from tests.fixtures import STRUCTURE, TOWER
 
 GPU_REASON = re.compile(r"\b(GPU|CUDA)\b", re.IGNORECASE)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from core.errors import UserError
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.errors import UserError
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 from tests.fixtures import STRUCTURE, TOWER
 from workflows.batch import load_batch
@@ -50,7 +50,7 @@ def test_batch_with_a_corrupt_folder(flight, tmp_path):
             write_job(jobs_dir, "tower_b", copy, flight / "flight_log.csv"),
             write_job(jobs_dir, "broken", corrupt, None)]
     batch = tmp_path / "batch"
-    result = subprocess.run([sys.executable, "-m", "pipeline.cli", "batch", *map(str, jobs), "-w", str(batch),
+    result = subprocess.run([sys.executable, "-m", "cli", "batch", *map(str, jobs), "-w", str(batch),
                              "--max-parallel", "2"], capture_output=True, text=True, timeout=1800)
     assert result.returncode == 1, result.stderr  # one job failed
     assert_conforms(batch / "summary.json")
@@ -59,7 +59,7 @@ def test_batch_with_a_corrupt_folder(flight, tmp_path):
     assert summary["broken"]["state"] == "failed"
     assert "corrupt" in summary["broken"]["error"] or "usable" in summary["broken"]["error"]
     assert "broken" in result.stderr  # the log names the failed job
-    share = max(1, (os.cpu_count() or 1) // 2)  # two jobs side by side share the cores (pipeline.threads)
+    share = max(1, (os.cpu_count() or 1) // 2)  # two jobs side by side share the cores (core.threads)
     for name in ("tower_a", "tower_b"):
         manifest = json.loads((batch / name / "manifest.json").read_text())
         assert all(record["state"] == "done" for record in manifest["stages"].values())

@@ -22,11 +22,11 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'towerscan[cluster]')")
 
+from core.errors import UserError  # noqa: E402
 from flightplan.plan import write_plan  # noqa: E402  (after the skip: nothing to import without Ray)
 from flightplan.planner import make_plan  # noqa: E402
-from flightplan.simulate import simulate  # noqa: E402
 from flightplan.spec import load_inspection_spec  # noqa: E402
-from pipeline.errors import UserError  # noqa: E402
+from simulator.simulate import simulate  # noqa: E402
 from tests.contracts import assert_conforms  # noqa: E402
 from tests.fixtures import STRUCTURE, TOWER  # noqa: E402
 from tests.outputs import assert_same_results  # noqa: E402
@@ -85,7 +85,7 @@ def test_ray_batch_matches_the_local_batch(jobs, tmp_path, ray_scratch):
     # (scratch and HOME in the temporary folder) and must bind it to the loopback interface.
     env = {**os.environ, "HOME": str(ray_scratch), "RAY_TMPDIR": str(ray_scratch), "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
-    command = [sys.executable, "-m", "pipeline.cli", "batch", *map(str, jobs), "-w", str(tmp_path / "onray"),
+    command = [sys.executable, "-m", "cli", "batch", *map(str, jobs), "-w", str(tmp_path / "onray"),
                "--executor", "ray", "--retries", "0"]
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
     assert result.returncode == 1, result.stderr[-3000:]  # one job failed
@@ -142,7 +142,7 @@ def test_bad_job_is_reported_before_ray_starts(tmp_path, ray_scratch):
 
 
 def test_address_is_for_the_ray_executor(jobs, tmp_path, capsys):
-    from pipeline.cli import main
+    from cli.main import main
 
     assert main(["batch", str(jobs[0]), "-w", str(tmp_path / "b"), "--address", "127.0.0.1:6379"]) == 2
     assert "--address is for --executor ray" in capsys.readouterr().err

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.cli import COMMANDS
+from cli.main import COMMANDS
 from tests.contracts import assert_conforms
 from tests.fixtures import SCENES
 
 
 def towerscan(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True,
                           timeout=600, cwd=cwd)
 
 

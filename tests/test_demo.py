@@ -11,7 +11,7 @@ from tests.contracts import assert_conforms
 
 def test_demo_runs_every_existing_step(tmp_path):
     work = tmp_path / "demo"
-    result = subprocess.run([sys.executable, "-m", "pipeline.cli", "demo", "-w", str(work), "--scale", "0.2"],
+    result = subprocess.run([sys.executable, "-m", "cli", "demo", "-w", str(work), "--scale", "0.2"],
                             capture_output=True, text=True, timeout=1800)
     assert result.returncode == 0, result.stderr
     plan = json.loads((work / "plan" / "plan.json").read_text())

@@ -22,19 +22,21 @@ import pytest
 import torch
 from pydantic import BaseModel
 
+from core.workspace import Workspace
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
+from pipeline.chain import STAGES
 from pipeline.job import JobSpec
 from pipeline.stages import Stage, StageContext
-from pipeline.workspace import Workspace
 from reconstruction.dense.consistency import PosedDepth
 from reconstruction.dense.mapio import read_map
 from reconstruction.dense.sparse import triangulate_known_poses
 from reconstruction.dense.workspace import DenseWorkspace
-from reconstruction.dense_stage import DENSE, MESH, DenseOptions, MeshOptions
+from reconstruction.dense_stage import DenseOptions, MeshOptions
+from reconstruction.mapping import model_gsd_m
 from reconstruction.mesh.compare import distance_to, round_region, sample, surface_agreement
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 from tests.fixtures import TOWER
 
@@ -60,6 +62,8 @@ def stage_workspace(root: Path, model: pycolmap.Reconstruction, images: Path) ->
     shutil.copytree(images, workspace.stage_dir("frames") / "images")
     (workspace.stage_dir("sfm") / "model").mkdir(parents=True)
     model.write_binary(workspace.stage_dir("sfm") / "model")
+    # What the sfm stage records of the model that the dense and mesh stages read: its measured GSD.
+    (workspace.stage_dir("sfm") / "stats.json").write_text(json.dumps({"gsd_mm": 1000.0 * model_gsd_m(model)}))
     job = JobSpec.model_validate({"name": "tower", "structure": SPEC.structure.model_dump(),
                                   "inputs": {"images": str(images)}})
     return workspace, job
@@ -77,8 +81,8 @@ def tower(tmp_path_factory: pytest.TempPathFactory) -> dict:
     root = tmp_path_factory.mktemp("dense_tower")
     data, model = simulated_views(root, range(1, 19))
     workspace, job = stage_workspace(root / "work", model, data / "images")
-    run_stage(DENSE, workspace, job, DenseOptions(downscale=1.0, num_threads=1))
-    run_stage(MESH, workspace, job, MeshOptions())
+    run_stage(STAGES["dense"], workspace, job, DenseOptions(downscale=1.0, num_threads=1))
+    run_stage(STAGES["mesh"], workspace, job, MeshOptions())
     return {"data": data, "model": model, "work": workspace}
 
 

@@ -14,15 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightplan.camera import PRESETS
-from flightplan.export import home_geodetic, mission_warnings, write_missions
+from core.errors import UserError
+from flightplan.export import mission_warnings, write_missions
+from flightplan.export.common import home_geodetic
 from flightplan.export.dji_wpml import kmz_bytes, write_dji_kmz
 from flightplan.export.geojson import write_geojson
 from flightplan.export.litchi import HEADER, shot_actions, write_litchi_csv
 from flightplan.export.qgc import build_qgc_plan, write_qgc_plan
-from flightplan.geodesy import enu_to_wgs84
-from flightplan.plan import Plan, Waypoint
-from pipeline.errors import UserError
+from flightplan.plan import DerivedFigures, Plan, Waypoint
+from geometry.camera import PRESETS
+from geometry.geodesy import enu_to_wgs84
 from tests.fixtures import SCENES
 
 NS = {"kml": "http://www.opengis.net/kml/2.2", "wpml": "http://www.dji.com/wpmz/1.0.2"}
@@ -41,7 +42,7 @@ def ring_plan(columns: int = 4, rows: int = 3, burst: int = 3, batteries: int = 
               interval_s: float = 0.5, home: tuple[float, float, float] = (0.0, -5.0, 0.0)) -> Plan:
     """A plan built by hand: columns of stops around a cylinder (serpentine), optional transit points.
 
-    Waypoints get lat/lon/alt through flightplan.geodesy when there is a reference, as the
+    Waypoints get lat/lon/alt through geometry.geodesy when there is a reference, as the
     planner does. ``batteries`` cuts the route into equal consecutive parts.
     """
     waypoints: list[Waypoint] = []
@@ -69,8 +70,8 @@ def ring_plan(columns: int = 4, rows: int = 3, burst: int = 3, batteries: int = 
                  camera.sensor_height_mm * standoff / camera.focal_mm]
     return Plan(
         structure=structure, camera=camera,
-        derived={"standoff_m": standoff, "gsd_mm": 1.0, "footprint_m": footprint, "stops": columns * rows,
-                 "images": columns * rows * burst, "batteries": batteries, "flight_time_s": 100.0},
+        derived=DerivedFigures(standoff_m=standoff, gsd_mm=1.0, footprint_m=footprint, stops=columns * rows,
+                               images=columns * rows * burst, batteries=batteries, flight_time_s=100.0),
         waypoints=waypoints,
         mission={"speed_m_s": 1.5, "hover_s": hover_s, "burst": burst, "shot_interval_s": interval_s,
                  "max_alt_agl_m": 120.0},
@@ -344,10 +345,10 @@ def test_planner_tower_section_exports(tmp_path: Path) -> None:
     marks = waylines.findall("kml:Document/kml:Folder/kml:Placemark", NS)
     assert len(marks) == len(plan.waypoints)
     photos = sum(1 for m in marks for name, _ in _actions(m) if name == "takePhoto")
-    assert photos == plan.derived["images"]
+    assert photos == plan.derived.images
     heights = np.array([float(m.findtext("wpml:executeHeight", namespaces=NS)) for m in marks])
     assert heights == pytest.approx([wp.z - plan.home_m[2] for wp in plan.waypoints], abs=1e-3)
     document = json.loads((tmp_path / "mission.plan").read_text())
-    assert sum(i["params"][2] for i in document["mission"]["items"] if i["command"] == 2000) == plan.derived["images"]
+    assert sum(i["params"][2] for i in document["mission"]["items"] if i["command"] == 2000) == plan.derived.images
     rows = _read_csv(tmp_path / "mission.csv")
-    assert sum(1 for row in rows for i in range(1, 16) if row[f"actiontype{i}"] == "1") == plan.derived["images"]
+    assert sum(1 for row in rows for i in range(1, 16) if row[f"actiontype{i}"] == "1") == plan.derived.images

@@ -7,17 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from flightplan import geometry
-from flightplan.camera import PRESETS
+from geometry import imaging
+from geometry.camera import PRESETS
 
 SEED = PRESETS["seed002_apsc_85mm"]
 
 
 def test_seed002_gsd_and_footprint_at_2m():
-    gsd = geometry.gsd_mm(SEED.pitch_x_mm, 2.0, SEED.focal_mm)
+    gsd = imaging.gsd_mm(SEED.pitch_x_mm, 2.0, SEED.focal_mm)
     assert gsd == pytest.approx(0.1013, rel=0.002)
-    assert geometry.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm) == pytest.approx(0.553, abs=5e-4)
-    assert geometry.footprint_m(SEED.sensor_height_mm, 2.0, SEED.focal_mm) == pytest.approx(0.367, abs=5e-4)
+    assert imaging.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm) == pytest.approx(0.553, abs=5e-4)
+    assert imaging.footprint_m(SEED.sensor_height_mm, 2.0, SEED.focal_mm) == pytest.approx(0.367, abs=5e-4)
 
 
 def test_gsd_matches_pinhole_projection_of_neighbouring_pixels():
@@ -27,15 +27,15 @@ def test_gsd_matches_pinhole_projection_of_neighbouring_pixels():
     rays = (k_inv @ np.array([[1000.5, 1001.5], [800.5, 800.5], [1.0, 1.0]])).T
     points = rays / rays[:, 2:3] * 2.0
     spacing_mm = np.linalg.norm(points[1] - points[0]) * 1000
-    assert geometry.gsd_mm(SEED.pitch_x_mm, 2.0, SEED.focal_mm) == pytest.approx(spacing_mm, rel=1e-9)
+    assert imaging.gsd_mm(SEED.pitch_x_mm, 2.0, SEED.focal_mm) == pytest.approx(spacing_mm, rel=1e-9)
     corners = (k_inv @ np.array([[0, SEED.width_px], [0, 0], [1.0, 1.0]])).T * 2.0
-    assert geometry.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm) == pytest.approx(
+    assert imaging.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm) == pytest.approx(
         corners[1, 0] - corners[0, 0], rel=1e-9)
 
 
 def test_standoff_for_crack_inverts_gsd():
-    standoff = geometry.standoff_for_crack_m(0.2, 2.0, SEED.pitch_x_mm, SEED.focal_mm)
-    assert geometry.gsd_mm(SEED.pitch_x_mm, standoff, SEED.focal_mm) == pytest.approx(0.1, rel=1e-12)
+    standoff = imaging.standoff_for_crack_m(0.2, 2.0, SEED.pitch_x_mm, SEED.focal_mm)
+    assert imaging.gsd_mm(SEED.pitch_x_mm, standoff, SEED.focal_mm) == pytest.approx(0.1, rel=1e-12)
     assert standoff == pytest.approx(1.974, abs=1e-3)
 
 
@@ -58,20 +58,20 @@ def _sampled_half_angle(radius: float, standoff: float, half_fov: float) -> floa
 @pytest.mark.parametrize(("radius", "standoff", "half_fov"),
                          [(1.75, 2.0, SEED.half_fov_x_rad), (3.0, 1.0, 0.6), (0.5, 3.0, 0.4)])
 def test_circle_coverage_matches_sampling(radius, standoff, half_fov):
-    exact = geometry.circle_coverage_half_angle_rad(radius, standoff, half_fov)
+    exact = imaging.circle_coverage_half_angle_rad(radius, standoff, half_fov)
     assert exact == pytest.approx(_sampled_half_angle(radius, standoff, half_fov), abs=2e-6)
 
 
 def test_seed002_rotation_step_exact_and_flat():
-    step = geometry.rotation_step_deg(1.75, 2.0, SEED.half_fov_x_rad, 0.5)
-    flat = geometry.flat_rotation_step_deg(geometry.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm), 1.75, 0.5)
+    step = imaging.rotation_step_deg(1.75, 2.0, SEED.half_fov_x_rad, 0.5)
+    flat = imaging.flat_rotation_step_deg(imaging.footprint_m(SEED.sensor_width_mm, 2.0, SEED.focal_mm), 1.75, 0.5)
     assert step == pytest.approx(9.19, abs=0.02)
     assert flat == pytest.approx(9.05, abs=0.02)
 
 
 def test_frustum_pitch_is_normal_to_surface():
-    beta = geometry.cone_half_angle_rad(3.0, 1.5, 60.0)
-    pitch = math.radians(geometry.normal_gimbal_pitch_deg(beta))
+    beta = imaging.cone_half_angle_rad(3.0, 1.5, 60.0)
+    pitch = math.radians(imaging.normal_gimbal_pitch_deg(beta))
     optical_axis = np.array([-math.cos(pitch), math.sin(pitch)])  # (radial, up), looking inwards
     generator = np.array([1.5 - 3.0, 60.0])
     assert np.dot(optical_axis, generator / np.linalg.norm(generator)) == pytest.approx(0.0, abs=1e-12)
@@ -82,7 +82,7 @@ def test_meusnier_radius_matches_numeric_curvature():
     # Intersect the cone with the plane spanned by the normal and the horizontal tangent at a point,
     # then measure the curvature of that curve by fitting a circle through three close points.
     r0, r1, height = 3.0, 1.5, 60.0
-    beta = geometry.cone_half_angle_rad(r0, r1, height)
+    beta = imaging.cone_half_angle_rad(r0, r1, height)
     h = 20.0
     radius_at = lambda z: r0 + (r1 - r0) * z / height  # noqa: E731
     point = np.array([0.0, radius_at(h), h])
@@ -105,10 +105,10 @@ def test_meusnier_radius_matches_numeric_curvature():
     ab, bc, ca = np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c)
     area = np.linalg.norm(np.cross(b - a, c - a)) / 2
     circumradius = ab * bc * ca / (4 * area)
-    assert geometry.circumferential_radius_of_curvature_m(radius_at(h), beta) == pytest.approx(circumradius, rel=1e-4)
+    assert imaging.circumferential_radius_of_curvature_m(radius_at(h), beta) == pytest.approx(circumradius, rel=1e-4)
 
 
 def test_count_steps_places_stops_at_both_ends():
-    assert geometry.count_steps(1.2, 0.6) == 3
-    assert geometry.count_steps(1.21, 0.6) == 4
-    assert geometry.count_steps(0.0, 0.6) == 1
+    assert imaging.count_steps(1.2, 0.6) == 3
+    assert imaging.count_steps(1.21, 0.6) == 4
+    assert imaging.count_steps(0.0, 0.6) == 1

@@ -28,13 +28,13 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel, ConfigDict
 
+from core.atomic import remove_stale_temps
+from core.errors import UserError
+from core.workspace import Workspace
 from pipeline import stages
-from pipeline.atomic import remove_stale_temps
-from pipeline.errors import UserError
 from pipeline.job import load_job
 from pipeline.runner import run_job, workspace_lock
 from pipeline.stages import Stage, StageContext
-from pipeline.workspace import Workspace
 from tests.fixtures import STRUCTURE
 from tests.outputs import assert_same_results, files
 
@@ -43,7 +43,7 @@ KILLS = 10
 
 def cli(*args: str) -> list[str]:
     """The command line of ``towerscan ARGS``."""
-    return [sys.executable, "-m", "pipeline.cli", *args]
+    return [sys.executable, "-m", "cli", *args]
 
 
 def start(job: Path, work: Path, *extra: str) -> subprocess.Popen:

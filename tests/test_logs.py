@@ -11,7 +11,7 @@ from tests.fixtures import REPO
 SCRIPT = '''
 import ctypes, os, sys, warnings
 from pathlib import Path
-from pipeline.logs import configure_console, stage_log
+from core.logs import configure_console, stage_log
 configure_console(verbose=sys.argv[2] == "verbose")
 libc = ctypes.CDLL(None)
 with stage_log(Path(sys.argv[1]), "sfm") as log:

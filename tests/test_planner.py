@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from flightplan import geometry
+from core.errors import UserError
 from flightplan.clearance import leg_samples, obstacles_for
 from flightplan.planner import make_plan
 from flightplan.spec import InspectionSpec, load_inspection_spec
-from pipeline.errors import UserError
+from geometry import imaging
 from tests.fixtures import SCENES
 
 
@@ -32,14 +32,14 @@ def test_130m_cylinder_counts_match_hand_calculation():
     # Hand calculation: footprint 15.6 mm x 2 m / 85 mm = 0.36706 m; 50 % -> 0.18353 m vertical step;
     # 130 m / 0.18353 = 708.3 -> 709 intervals, 710 rows. Exact step 9.1929 deg -> ceil(360 / 9.1929) = 40
     # columns closing the ring (9 deg apart). Stops 40 x 710 = 28,400; 3 shots each = 85,200 images.
-    assert d["columns"] == 40
-    assert d["rows"] == 710
-    assert d["stops"] == 28_400
-    assert d["images"] == 85_200
-    assert d["column_spacing"] == pytest.approx(9.0)
-    assert d["vertical_step_m"] == pytest.approx(130.0 / 709)
-    assert d["overlap"]["horizontal_achieved"] >= 0.5
-    assert d["overlap"]["vertical_achieved"] >= 0.5
+    assert d.columns == 40
+    assert d.rows == 710
+    assert d.stops == 28_400
+    assert d.images == 85_200
+    assert d.column_spacing == pytest.approx(9.0)
+    assert d.vertical_step_m == pytest.approx(130.0 / 709)
+    assert d.overlap["horizontal_achieved"] >= 0.5
+    assert d.overlap["vertical_achieved"] >= 0.5
     assert any("ceiling" in w for w in plan.warnings)
 
 
@@ -54,7 +54,7 @@ def test_vertical_scheme_alternates_up_and_down_and_heads_to_axis():
         to_axis = math.degrees(math.atan2(-wp.x, -wp.y)) % 360
         assert wp.heading_deg == pytest.approx(to_axis, abs=1e-6)
         assert math.hypot(wp.x, wp.y) == pytest.approx(1.75 + 0.7, abs=1e-9)
-    assert plan.derived["images"] == plan.derived["stops"] * 3
+    assert plan.derived.images == plan.derived.stops * 3
 
 
 def test_circumferential_scheme_flies_rows():
@@ -62,9 +62,9 @@ def test_circumferential_scheme_flies_rows():
     plan = make_plan(section.model_copy(update={"mission": section.mission.model_copy(
         update={"scheme": "circumferential"})}))
     rows = [wp.row for wp in plan.waypoints if wp.shots > 0]
-    columns = plan.derived["columns"]
+    columns = plan.derived.columns
     assert rows == sorted(rows)
-    assert len(rows) == columns * plan.derived["rows"]
+    assert len(rows) == columns * plan.derived.rows
 
 
 def _route_clearances(plan, structure_spec) -> np.ndarray:
@@ -83,7 +83,7 @@ def test_route_keeps_minimum_standoff_on_big_circumferential_steps():
                           "min_standoff_m": 0.6},
                  region={"height_m": [2.0, 3.0]})
     plan = make_plan(tower)
-    assert plan.derived["transit_points"] > 0
+    assert plan.derived.transit_points > 0
     assert _route_clearances(plan, tower.structure).min() >= 0.6 - 1e-3
 
 
@@ -93,11 +93,11 @@ def test_box_pier_strips_and_corner_shots():
     d = plan.derived
     corners = [wp for wp in plan.waypoints if wp.kind == "corner"]
     # South then east are adjacent: five corner columns between them, every 15 degrees round the edge.
-    assert d["corner_columns"] == 5
-    assert len(corners) == 5 * d["rows"]
+    assert d.corner_columns == 5
+    assert len(corners) == 5 * d.rows
     # Footprint 6.17 mm x 0.8 m / 4.5 mm = 1.0969 m; 40 % of it = 0.4388 m per strip:
     # south (2.0 m) -> ceil(4.56) + 1 = 6 columns, east (1.2 m) -> ceil(2.73) + 1 = 4 columns, + 5 corner.
-    assert d["columns"] == 6 + 4 + 5
+    assert d.columns == 6 + 4 + 5
     south = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.y < -0.6]
     assert south and all(wp.heading_deg == pytest.approx(0.0) for wp in south)
     east = [wp for wp in plan.waypoints if wp.kind == "stop" and wp.x > 1.0]
@@ -115,7 +115,7 @@ def test_corner_step_sets_the_corner_columns(step_deg, headings):
     plan = make_plan(pier.model_copy(update={"mission": pier.mission.model_copy(update={"corner_step_deg": step_deg})}))
     corners = [wp for wp in plan.waypoints if wp.kind == "corner"]
     assert sorted({round(wp.heading_deg, 6) for wp in corners}) == headings
-    assert plan.derived["corner_columns"] == len(headings)
+    assert plan.derived.corner_columns == len(headings)
 
 
 def test_rotated_box_faces_turn_with_the_pier():
@@ -137,9 +137,9 @@ def test_frustum_pitch_and_binding_section():
     # The step is computed on the widest section in the region (h = 10 m: r = 2.75 m), with the radius of
     # curvature seen along the normal, so it is the smallest step and holds higher up too.
     camera = frustum.camera_model()
-    widest = geometry.rotation_step_deg(2.75 / math.cos(math.radians(beta)), 2.0, camera.half_fov_x_rad, 0.6)
-    narrowest = geometry.rotation_step_deg(1.75 / math.cos(math.radians(beta)), 2.0, camera.half_fov_x_rad, 0.6)
-    assert plan.derived["rotation_step_deg"] == pytest.approx(widest, rel=1e-12)
+    widest = imaging.rotation_step_deg(2.75 / math.cos(math.radians(beta)), 2.0, camera.half_fov_x_rad, 0.6)
+    narrowest = imaging.rotation_step_deg(1.75 / math.cos(math.radians(beta)), 2.0, camera.half_fov_x_rad, 0.6)
+    assert plan.derived.rotation_step_deg == pytest.approx(widest, rel=1e-12)
     assert widest < narrowest
 
 
@@ -154,16 +154,16 @@ def test_keep_out_is_never_entered():
     samples, _ = leg_samples(points[:-1], points[1:])
     distance = np.linalg.norm(samples - np.array([0.0, 2.4, 10.0]), axis=1)
     assert distance.min() >= 1.0 + 0.5 - 1e-3
-    assert plan.derived["transit_points"] > 0
+    assert plan.derived.transit_points > 0
 
 
 def test_batteries_fit_usable_endurance():
     plan = make_plan(tall_tower(battery_min=40.0, battery_reserve=0.25))
     usable = 40 * 60 * 0.75
-    parts = plan.derived["battery_plan"]
-    assert plan.derived["batteries"] == len(parts) > 1
+    parts = plan.derived.battery_plan
+    assert plan.derived.batteries == len(parts) > 1
     assert all(part["flight_time_s"] <= usable for part in parts)
-    assert sum(part["flight_time_s"] for part in parts) == pytest.approx(plan.derived["flight_time_s"])
+    assert sum(part["flight_time_s"] for part in parts) == pytest.approx(plan.derived.flight_time_s)
     numbers = [wp.battery for wp in plan.waypoints]
     assert numbers == sorted(numbers) and set(numbers) == set(range(1, len(parts) + 1))
 
@@ -180,11 +180,11 @@ def test_standoff_under_safe_minimum_is_an_error():
 
 def test_standoff_from_crack_width():
     plan = make_plan(tall_tower(standoff_m=None, min_crack_width_mm=0.2, pixels_across_crack=2))
-    assert plan.derived["gsd_mm"] == pytest.approx(0.1, rel=1e-9)
+    assert plan.derived.gsd_mm == pytest.approx(0.1, rel=1e-9)
 
 
 def test_georeferenced_waypoints_round_trip_to_enu():
-    from flightplan.geodesy import wgs84_to_enu
+    from geometry.geodesy import wgs84_to_enu
 
     plan = make_plan(load_inspection_spec(SCENES / "tower_section.yaml"))
     geo = np.array([[wp.lat, wp.lon, wp.alt_m] for wp in plan.waypoints])
@@ -196,9 +196,9 @@ def test_every_battery_starts_above_home_on_a_clear_leg():
     tower = spec(structure={"type": "cylinder", "base_radius_m": 2.0, "height_m": 30.0},
                  camera="dji_mavic3", mission={"standoff_m": 1.0, "battery_min": 6.0, "burst": 1})
     plan = make_plan(tower)
-    assert plan.derived["batteries"] > 2
+    assert plan.derived.batteries > 2
     home = np.array(plan.home_m)
-    for battery in range(1, plan.derived["batteries"] + 1):
+    for battery in range(1, plan.derived.batteries + 1):
         share = plan.battery_waypoints(battery)
         assert np.hypot(share[0].x - home[0], share[0].y - home[1]) < 1e-9 or battery == 1
         points = np.array([[wp.x, wp.y, wp.z] for wp in share])

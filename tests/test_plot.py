@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,12 +10,13 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from flightplan import geometry
-from flightplan.camera import Camera
 from flightplan.plan import Waypoint
 from flightplan.plot import region_coverage, viewing_directions, visible_counts, write_plan_png
-from flightplan.structures import round_normal, round_point
-from tests.test_export import REFERENCE, ring_plan, scene
+from geometry import imaging
+from geometry.camera import Camera
+from geometry.structures import round_normal, round_point
+from tests.fixtures import SCENES
+from tests.test_export import REFERENCE, ring_plan
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -40,14 +40,14 @@ def test_visible_arc_matches_the_exact_circle_formula() -> None:
     """A camera at standoff s from a cylinder sees exactly +-theta of arc (geometry.circle_coverage_half_angle_rad)."""
     plan = ring_plan(reference=REFERENCE)
     spec_radius, standoff, camera = 2.0, 1.0, plan.camera
-    from flightplan.spec import CylinderSpec
+    from geometry.specs import CylinderSpec
 
     spec = CylinderSpec(type="cylinder", height_m=10.0, base_radius_m=spec_radius)
     wp = Waypoint(id=1, x=0.0, y=spec_radius + standoff, z=5.0, heading_deg=180.0, gimbal_pitch_deg=0.0, shots=1)
     azimuth = np.linspace(-60.0, 60.0, 24001)
     points = round_point(spec, azimuth, np.full_like(azimuth, 5.0))
     seen = visible_counts(points, round_normal(spec, azimuth), [wp], camera) > 0
-    half_deg = math.degrees(geometry.circle_coverage_half_angle_rad(spec_radius, standoff, camera.half_fov_x_rad))
+    half_deg = math.degrees(imaging.circle_coverage_half_angle_rad(spec_radius, standoff, camera.half_fov_x_rad))
     assert azimuth[seen].max() == pytest.approx(half_deg, abs=0.01)
     assert azimuth[seen].min() == pytest.approx(-half_deg, abs=0.01)
     back = round_point(spec, np.array([180.0]), np.array([5.0]))
@@ -78,7 +78,7 @@ def test_tile_culling_changes_no_count(name: str) -> None:
     from flightplan.plot import coverage_grid
     from flightplan.spec import load_inspection_spec
 
-    plan = make_plan(load_inspection_spec(scene(name)), name)
+    plan = make_plan(load_inspection_spec(SCENES / name), name)
     counts, grid = coverage_grid(plan)
     shooting = [wp for wp in plan.waypoints if wp.shots > 0]
     expected = _brute_force_counts(grid.points, grid.normals, shooting, plan.camera).reshape(grid.shape)
@@ -90,7 +90,7 @@ def test_tower_section_plan_png_and_full_coverage(tmp_path: Path) -> None:
     from flightplan.planner import make_plan
     from flightplan.spec import load_inspection_spec
 
-    plan = make_plan(load_inspection_spec(scene("tower_section.yaml")), "tower_section.yaml")
+    plan = make_plan(load_inspection_spec(SCENES / "tower_section.yaml"), "tower_section.yaml")
     path = write_plan_png(plan, tmp_path / "plan.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert _png_size(path) == (1500, 650)
@@ -102,7 +102,7 @@ def test_pier_plan_png(tmp_path: Path) -> None:
     from flightplan.planner import make_plan
     from flightplan.spec import load_inspection_spec
 
-    plan = make_plan(load_inspection_spec(scene("pier_face.yaml")), "pier_face.yaml")
+    plan = make_plan(load_inspection_spec(SCENES / "pier_face.yaml"), "pier_face.yaml")
     assert _png_size(write_plan_png(plan, tmp_path / "plan.png")) == (1500, 650)
     assert region_coverage(plan)["seen_1"] == 1.0
 
@@ -116,14 +116,9 @@ def test_coverage_sees_a_missing_column() -> None:
     assert region_coverage(holed)["seen_1"] < full - 0.03
 
 
-def test_plan_png_with_1000_waypoints_is_fast(tmp_path: Path) -> None:
+def test_plan_png_with_1000_waypoints(tmp_path: Path) -> None:
+    """A 1000-waypoint plan renders (its time, goal under 2 s, is measured by tests/benchmarks/bench_plan.py)."""
     plan = ring_plan(columns=40, rows=25, burst=3, reference=REFERENCE, radius=4.0, batteries=3, transit_every=0)
     assert len(plan.waypoints) == 1000
-    write_plan_png(ring_plan(reference=REFERENCE), tmp_path / "warm.png")  # imports and font cache out of the timing
-    timings = []
-    for _ in range(2):  # best of two: the CI machine is shared, a single run can be preempted
-        start = time.perf_counter()
-        write_plan_png(plan, tmp_path / "plan.png")
-        timings.append(time.perf_counter() - start)
-    assert min(timings) < 2.0, f"plan.png took {min(timings):.2f} s for 1000 waypoints"
+    write_plan_png(plan, tmp_path / "plan.png")
     assert _png_size(tmp_path / "plan.png") == (1500, 650)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import face_normal, face_point, round_point
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import face_normal, face_point, round_point
 from projection.design import along_box_edge, design_normals, edge_distance_m, oblique
 
 PIER = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=4.0, rotation_deg=20.0)

@@ -91,11 +91,11 @@ def test_cli_writes_a_conforming_evaluation(tmp_path):
     truth, found = tmp_path / "truth.json", tmp_path / "cracks.json"
     truth.write_text(json.dumps(TRUTH))
     found.write_text(json.dumps(doc(TRUTH["cracks"][0])))
-    result = subprocess.run([sys.executable, "-m", "pipeline.cli", "evaluate", str(found), "--truth", str(truth)],
+    result = subprocess.run([sys.executable, "-m", "cli", "evaluate", str(found), "--truth", str(truth)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert_conforms(tmp_path / "evaluation.json")
     assert json.loads((tmp_path / "evaluation.json").read_text())["recall"] == 0.5
-    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "evaluate", str(tmp_path / "none.json"), "--truth",
+    bad = subprocess.run([sys.executable, "-m", "cli", "evaluate", str(tmp_path / "none.json"), "--truth",
                           str(truth)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "none.json: cannot read cracks" in bad.stderr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightplan.spec import CylinderSpec
+from geometry.specs import CylinderSpec
 from projection.joints import JointFilter, is_joint
 
 TOWER = CylinderSpec(type="cylinder", base_radius_m=1.75, height_m=3.0)

@@ -12,7 +12,7 @@ import open3d as o3d
 import pycolmap
 import pytest
 
-from flightplan.sim.optics import Intrinsics, Pose, pose_from_attitude
+from geometry.optics import Intrinsics, Pose, pose_from_attitude
 from projection import surf
 from projection.matching import estimate_overlap, overlap_polygon, warp_points
 from projection.overlap import (

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.errors import UserError
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.errors import UserError
 from projection.evaluate import crack_polylines, evaluate
 from projection.stage import ProjectionOptions, _seen_in, load_mesh, load_views, project_cracks
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 from tests.fixtures import TOWER
 

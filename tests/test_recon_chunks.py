@@ -17,15 +17,16 @@ import pycolmap
 import pytest
 import yaml
 
+from core.errors import UserError
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.errors import UserError
+from pipeline.commands import reconstruct
 from reconstruction.chunks import _align, chunk_threads, join_model, plan_chunks
-from reconstruction.sfm import CameraPrior, SfmOptions, run_sfm
+from reconstruction.mapping import CameraPrior, SfmOptions
+from reconstruction.sfm import run_sfm
 from reconstruction.similarity import Similarity, umeyama
-from reconstruction.stage import reconstruct
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 
 SCENE = {

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from pipeline.errors import UserError
-from reconstruction.stage import reconstruct
+from core.errors import UserError
+from pipeline.commands import reconstruct
 from tests.test_recon_synth import View, grid_views, intrinsics, render, texture, tower_pose, write_views
 
 CAMERA = {"sensor_width_mm": 4.8, "sensor_height_mm": 3.6, "width_px": 320, "height_px": 240, "focal_mm": 4.2}

@@ -8,7 +8,7 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
-from reconstruction.frames import FrameSettings, select_images
+from reconstruction.frames import FramesOptions, select_images
 from reconstruction.keyframes import KeyframeOptions, KeyframeSelector
 from reconstruction.sharpness import Shot, group_bursts, laplacian_variance, select_sharpest
 from tests.test_recon_synth import intrinsics, render, texture, tower_pose, write_jpeg
@@ -26,7 +26,7 @@ def test_sharpest_shot_of_each_burst_is_kept_and_a_blurred_stop_rejected(tmp_pat
             image = render(tex, pose, intr, blur_px=blur.get((stop, shot), 0.0))
             write_jpeg(tmp_path / "images" / f"{stop:04d}_{shot}.jpg", image)
     (tmp_path / "out").mkdir()
-    frames, stats = select_images([tmp_path / "images"], tmp_path / "out", FrameSettings(), None, None, LOG)
+    frames, stats = select_images([tmp_path / "images"], tmp_path / "out", FramesOptions(), None, None, LOG)
     assert [f.name for f in frames] == ["0001_2.jpg", "0002_1.jpg", "0004_2.jpg", "0005_1.jpg"]
     assert stats["bursts"] == 5 and stats["blurred"] == 1
     rows = list(csv.DictReader((tmp_path / "out" / "sharpness.csv").read_text().splitlines()))

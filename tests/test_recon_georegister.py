@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from flightplan.spec import BoxSpec, CylinderSpec
-from flightplan.structures import face_point
+from geometry.specs import BoxSpec, CylinderSpec
+from geometry.structures import face_point
 from reconstruction.georegister import ControlPoint, GeoOptions, georegister
 from reconstruction.shapefit import fit_structure
 from reconstruction.similarity import Similarity, bootstrap_spread, ransac_similarity, rotation_angle_deg, umeyama

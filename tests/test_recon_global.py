@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruction.sfm import CameraPrior, SfmOptions, run_sfm, validate_model
+from reconstruction.mapping import CameraPrior, SfmOptions, validate_model
+from reconstruction.sfm import run_sfm
 from tests.test_recon_synth import CAMERA, grid_views, write_views
 
 

@@ -8,8 +8,8 @@ import piexif
 import pytest
 from PIL import Image
 
-from flightplan.geodesy import enu_to_wgs84, wgs84_to_enu
-from pipeline.errors import UserError
+from core.errors import UserError
+from geometry.geodesy import enu_to_wgs84, wgs84_to_enu
 from reconstruction.georegister import triangulate
 from reconstruction.inputs import collect_images, decode, parse_dji_xmp, to_gray8
 from reconstruction.sidecars import interpolate_fixes, parse_srt, read_flight_log, read_gcp_list

@@ -20,10 +20,11 @@ import yaml
 
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.joint_masks import read_truth_cameras
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from reconstruction.stage import _refined_apart, reconstruct
+from pipeline.commands import reconstruct
+from reconstruction.stage import _refined_apart
+from simulator.joint_masks import read_truth_cameras
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 
 SCENE = {

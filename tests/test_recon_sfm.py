@@ -13,10 +13,10 @@ import numpy as np
 import pycolmap
 import pytest
 
-from flightplan.geodesy import enu_to_wgs84
-from flightplan.sim.optics import project
+from geometry.geodesy import enu_to_wgs84
+from geometry.optics import project
+from pipeline.commands import reconstruct
 from reconstruction.similarity import rotation_angle_deg
-from reconstruction.stage import reconstruct
 from tests.contracts import assert_conforms
 from tests.test_recon_synth import REFERENCE, grid_views, intrinsics, write_views
 

@@ -19,10 +19,10 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from flightplan.camera import Camera
-from flightplan.geodesy import enu_to_wgs84
-from flightplan.sim.exif import exif_bytes, with_exif
-from flightplan.sim.optics import Intrinsics, Pose, camera_rays, pose_from_attitude, project
+from geometry.camera import Camera
+from geometry.geodesy import enu_to_wgs84
+from geometry.optics import Intrinsics, Pose, camera_rays, pose_from_attitude, project
+from simulator.exif import exif_bytes, with_exif
 
 RADIUS = 1.75
 REFERENCE = {"lat": 32.99, "lon": 112.53, "alt_m": 150.0}

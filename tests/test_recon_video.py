@@ -9,8 +9,8 @@ from datetime import UTC, datetime, timedelta
 import cv2
 import numpy as np
 
-from flightplan.geodesy import enu_to_wgs84
-from reconstruction.stage import reconstruct
+from geometry.geodesy import enu_to_wgs84
+from pipeline.commands import reconstruct
 from tests.test_recon_synth import REFERENCE, intrinsics, render, texture, tower_pose
 
 STRUCTURE = {"type": "cylinder", "base_radius_m": 1.75, "height_m": 3.0, "reference": REFERENCE}

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 
+from pipeline.commands import report_workspace
 from reports.compare import GROWN, NEW, NOT_FOUND, UNCHANGED, Tolerances, compare
-from reports.stage import report
 from tests.test_report_pdf import pdf_text
 from tests.test_report_workspace import CYLINDER, crack_entry, cracks_document, make_workspace
 
@@ -54,7 +54,7 @@ def test_comparison_section_in_the_report(tmp_path):
                           report={"previous": str(tmp_path / "previous.json")})
     current = json.loads((work / "projection" / "cracks.json").read_text())["cracks"]
     (tmp_path / "previous.json").write_text(json.dumps(cracks_document(_previous(current))))
-    report(work)
+    report_workspace(work)
     text = pdf_text(work / "report" / "report.pdf")
     assert "Comparison with the previous inspection" in text
     assert "2 new, 2 grown, 1 unchanged, 2 not found again" in text

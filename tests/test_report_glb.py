@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from reports.stage import report
+from pipeline.commands import report_workspace
 from tests.test_report_workspace import make_workspace
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,7 @@ def _json_chunk(path: Path) -> dict:
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict]]:
     work = make_workspace(tmp_path_factory.mktemp("glb"), images=1, plan=False, stats=False)
-    report(work)
+    report_workspace(work)
     return work / "report" / "model.glb", json.loads((work / "projection" / "cracks.json").read_text())["cracks"]
 
 
@@ -98,5 +98,5 @@ def test_glb_passes_the_khronos_validator(model):
 
 def test_glb_without_mesh_or_cracks_is_valid(tmp_path):
     work = make_workspace(tmp_path, cracks=[], images=0, mesh=False, plan=False, stats=False)
-    report(work)
+    report_workspace(work)
     assert validate(work / "report" / "model.glb")["numErrors"] == 0

@@ -18,14 +18,15 @@ from PIL import Image
 from pypdf import PdfReader
 from scipy import ndimage
 
+from core.workspace import Workspace
 from pipeline import stages
+from pipeline.chain import STAGES
+from pipeline.commands import report_workspace
 from pipeline.job import load_job
 from pipeline.runner import run_job
-from pipeline.workspace import Workspace
 from reports.elevation import draw_elevation_map, elevation_figure, mesh_coverage, surface_map
 from reports.inputs import load_inputs
 from reports.rating import fmt_length, fmt_width, width_classes
-from reports.stage import REPORT_STAGE, report
 from tests.test_report_workspace import GSD_MM, make_workspace
 
 
@@ -37,7 +38,7 @@ def pdf_text(path: Path) -> str:
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Path]]:
     work = make_workspace(tmp_path_factory.mktemp("mission"), stage_options={"joints_m": [3.0, 6.0]})
-    return work, report(work)
+    return work, report_workspace(work)
 
 
 def _cracks(work: Path) -> list[dict]:
@@ -141,7 +142,7 @@ def test_exports_list_the_cracks_with_wgs84_geometry(mission):
 
 def test_box_pier_faces_side_by_side(tmp_path):
     work = make_workspace(tmp_path, kind="box", images=2, stats=False)
-    report(work)
+    report_workspace(work)
     inputs = load_inputs(work)
     frame = surface_map(inputs.structure, inputs.plan, inputs.cracks)
     assert [face for _, face in frame.face_edges] == ["north", "west", "south", "east"]
@@ -154,7 +155,7 @@ def test_box_pier_faces_side_by_side(tmp_path):
 
 def test_zero_cracks_says_so(tmp_path):
     work = make_workspace(tmp_path, cracks=[], images=1, plan=False)
-    report(work)
+    report_workspace(work)
     text = pdf_text(work / "report" / "report.pdf")
     assert "No cracks were found" in text and "no cracks found" in text
     assert (work / "report" / "cracks.csv").read_text().count("\n") == 1
@@ -162,7 +163,7 @@ def test_zero_cracks_says_so(tmp_path):
 
 def test_missing_optional_inputs_are_named(tmp_path):
     work = make_workspace(tmp_path, images=0, mesh=False, stats=False, plan=False, job=False, origin=False)
-    written = report(work)
+    written = report_workspace(work)
     assert [p.name for p in written] == ["report.pdf", "model.glb", "cracks.csv"]
     text = pdf_text(work / "report" / "report.pdf")
     assert "Inputs not available" in text
@@ -172,17 +173,17 @@ def test_missing_optional_inputs_are_named(tmp_path):
 
 
 def test_cracks_json_is_required(tmp_path):
-    from pipeline.errors import UserError
+    from core.errors import UserError
 
     with pytest.raises(UserError, match=r"projection/cracks.json: not found"):
-        report(tmp_path)
+        report_workspace(tmp_path)
 
 
 def test_report_runs_as_a_pipeline_stage(tmp_path, monkeypatch):
     work = make_workspace(tmp_path, images=1, mesh=False, plan=False)
     monkeypatch.setattr(stages, "_REGISTRY", {})
     # The workspace holds projection's outputs already; run the report stage on its own.
-    stages.register(dataclasses.replace(REPORT_STAGE, needs=()))
+    stages.register(dataclasses.replace(STAGES["report"], needs=()))
     manifest = run_job(load_job(work / "job.yaml"), Workspace(work))
     assert manifest["stages"]["report"]["state"] == "done"
     assert sorted(manifest["stages"]["report"]["outputs"]) == sorted(

@@ -8,8 +8,8 @@ import json
 import pytest
 import trimesh
 
-from pipeline.errors import UserError
-from reports.stage import report
+from core.errors import UserError
+from pipeline.commands import report_workspace
 from tests.test_report_pdf import pdf_text
 from tests.test_report_workspace import make_workspace
 
@@ -26,7 +26,7 @@ notes:
 def test_review_is_honoured(tmp_path):
     work = make_workspace(tmp_path, images=1, plan=False, stats=False)
     (work / "review.yaml").write_text(REVIEW)
-    report(work)
+    report_workspace(work)
     text = pdf_text(work / "report" / "report.pdf")
     assert "Rejected on review" in text and "formwork edge, not a crack" in text
     assert "confirmed on site with a crack gauge" in text and "B. Reviewer" in text and "2024-06-03" in text
@@ -42,7 +42,7 @@ def test_review_is_honoured(tmp_path):
 def test_review_as_a_list_of_ids(tmp_path):
     work = make_workspace(tmp_path, images=0, mesh=False, plan=False, stats=False)
     (work / "review.yaml").write_text("rejected: [C004, C005]\n")
-    report(work)
+    report_workspace(work)
     rows = list(csv.DictReader((work / "report" / "cracks.csv").read_text().splitlines()))
     assert {r["id"] for r in rows} == {"C001", "C002", "C003"}
 
@@ -56,4 +56,4 @@ def test_review_mistakes_are_one_line_errors(tmp_path, text, message):
     work = make_workspace(tmp_path, images=0, mesh=False, plan=False, stats=False)
     (work / "review.yaml").write_text(text)
     with pytest.raises(UserError, match=message):
-        report(work)
+        report_workspace(work)

@@ -21,8 +21,9 @@ from PIL import Image, ImageDraw
 
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.spec import BoxSpec, CylinderSpec, InspectionSpec
-from flightplan.structures import face_point, round_point
+from flightplan.spec import InspectionSpec
+from geometry.specs import BoxSpec, CylinderSpec
+from geometry.structures import face_point, round_point
 from tests.contracts import assert_conforms
 
 REFERENCE = {"lat": 52.1, "lon": 5.2, "alt_m": 45.0}

@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel, ConfigDict
 
+from core.errors import UserError
+from core.workspace import Workspace
 from pipeline import stages
-from pipeline.errors import UserError
 from pipeline.job import load_job
 from pipeline.runner import StageFailed, run_job
 from pipeline.stages import Stage, StageContext
-from pipeline.workspace import Workspace
 
 
 class CountOptions(BaseModel):

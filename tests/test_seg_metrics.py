@@ -11,16 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
+from core.errors import UserError
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.cracks import build_crack
-from flightplan.sim.joint_masks import read_truth_cameras, write_seg_truth
-from flightplan.sim.optics import project
-from flightplan.sim.render import Renderer
-from flightplan.sim.scene import inspected_areas, load_scene, stain_area
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.errors import UserError
+from geometry.optics import project
 from segmentation.io import FEATURES_SCHEMA, write_features, write_grid, write_mask
 from segmentation.metrics import (
     Counts,
@@ -35,6 +30,11 @@ from segmentation.metrics import (
 )
 from segmentation.segment import SegmentConfig, segment
 from segmentation.tiling import image_grid
+from simulator.cracks import build_crack
+from simulator.joint_masks import read_truth_cameras, write_seg_truth
+from simulator.render import Renderer
+from simulator.scene import inspected_areas, load_scene, stain_area
+from simulator.simulate import simulate
 from tests.fixtures import TOWER
 from tests.test_seg_widths import draw_crack
 
@@ -80,7 +80,7 @@ def test_evaluate_seg_with_masks_and_boxes(tmp_path):
         cv2.imwrite(str(images / f"im{i}.png"), np.round(gray * 255).astype(np.uint8))
         cv2.imwrite(str(masks / f"im{i}.png"), np.where(gray < 0.47, 255, 0).astype(np.uint8))
         (labels / f"im{i}.txt").write_text("0 0.5 0.5 1.0 1.0\n")  # the whole image is crack
-    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu", progress=False))
+    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu"), progress=False)
     r = evaluate_seg(out, masks)
     assert r["images"] == 2 and r["missing_truth"] == []
     assert r["pixel"]["tolerant"]["f1"] > 0.9 and r["pixel"]["tolerant"]["f1"] >= r["pixel"]["strict"]["f1"]
@@ -229,7 +229,7 @@ def test_width_error_of_segmented_drawn_cracks(tmp_path):
                "lines": [{"crack": "D", "points_px": np.stack([x + 0.5, y + 0.5], 1).tolist(),
                           "width_px": [float(w)] * len(x)}]}
         (widths / f"im{i}.json").write_text(json.dumps(doc))
-    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu", progress=False))
+    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu"), progress=False)
     r = evaluate_seg(out, masks, widths_dir=widths)
     assert "joint_images" not in r  # no joint masks given
     assert r["width_pairs_matched"] >= 0.9 * r["width_pairs"] > 200
@@ -266,7 +266,7 @@ def test_seg_truth_of_a_simulated_mission(tmp_path):
     for off in (1.5 - 0.012, 1.5 + 0.012):  # 12 mm away: beyond half the joint, its soft edge and a pixel
         assert not joints[rows_cols(off)].any()
     # The true widths are the widths the renderer draws: the crack coverage integrated across the
-    # projected crack equals width_px (flightplan.sim.coverage keeps the profile's integral at the width).
+    # projected crack equals width_px (simulator.coverage keeps the profile's integral at the width).
     cracks = [build_crack(c, chart, spec.surface.seed) for c in spec.cracks]
     renderer = Renderer(spec.structure, spec.surface, cracks, stain_area(inspected_areas(spec, chart), chart))
     coverage = renderer.render(intr, pose).coverage

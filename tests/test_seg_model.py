@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pipeline.errors import UserError
+from core.errors import UserError
 from segmentation.model import (
     GridNet,
     GridNetConfig,

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import UserError
+from core.errors import UserError
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment
 from tests.contracts import assert_conforms
 from tests.test_seg_widths import draw_crack
@@ -29,7 +29,7 @@ def images(tmp_path: Path) -> Path:
 
 
 def test_otsu_baseline_outputs_and_awkward_inputs(images, tmp_path):
-    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu", progress=False))
+    out = segment(images, tmp_path / "out", SegmentConfig(mode="otsu"), progress=False)
     stats = json.loads((out / "stats.json").read_text())
     assert stats["images"] == 3
     assert sorted(s["image"] for s in stats["skipped"]) == ["broken.jpg", "empty.jpg"]
@@ -51,23 +51,23 @@ def test_otsu_baseline_outputs_and_awkward_inputs(images, tmp_path):
 
 
 def test_shipped_model_runs_and_resumes(images, tmp_path):
-    config = SegmentConfig(progress=False)
+    config = SegmentConfig()
     assert DEFAULT_WEIGHTS.exists() and DEFAULT_WEIGHTS.stat().st_size < 5_000_000
-    out = segment([images / "crack.png", images / "sliver.png"], tmp_path / "out", config)
+    out = segment([images / "crack.png", images / "sliver.png"], tmp_path / "out", config, progress=False)
     doc = json.loads((out / "crack.features.json").read_text())
     assert doc["model"]["name"].startswith("gridnet-") and doc["grid"]["cell_px"] == [341 / 21, 227 / 14]
     grid = cv2.imread(str(out / "crack.grid.png"), cv2.IMREAD_UNCHANGED)
     assert grid.shape == (15, 23)  # 240×360 image: 15 rows, 23 columns of 16.2 px cells
     assert_conforms(out / "crack.features.json", out / "sliver.features.json")
     first = json.loads((out / "stats.json").read_text())["per_image"][0]
-    again = json.loads((segment(images / "crack.png", out, config) / "stats.json").read_text())
+    again = json.loads((segment(images / "crack.png", out, config, progress=False) / "stats.json").read_text())
     assert again["reused"] == ["crack.png"] and again["computed"] == 0 and again["images"] == 1
     assert again["cracks_px"] == first["crack_px"] and again["per_image"][0]["pairs"] == first["pairs"]
 
 
 def test_single_corrupt_file_is_a_user_error(images, tmp_path):
     with pytest.raises(UserError, match="broken.jpg"):
-        segment(images / "broken.jpg", tmp_path / "out", SegmentConfig(mode="otsu", progress=False))
+        segment(images / "broken.jpg", tmp_path / "out", SegmentConfig(mode="otsu"), progress=False)
 
 
 def test_same_stem_twice_is_an_error(images, tmp_path):

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from flightplan.sim.chart import chart_for
-from flightplan.sim.coverage import band_coverage
-from flightplan.sim.cracks import build_crack
-from flightplan.sim.mesh import structure_mesh
-from flightplan.sim.optics import Intrinsics, pose_from_attitude
-from flightplan.sim.render import CORE_REFLECTANCE, Renderer
-from flightplan.spec import BoxSpec, CrackSpec, CylinderSpec, FrustumSpec, SurfaceSpec
+from flightplan.spec import CrackSpec, SurfaceSpec
+from geometry.chart import chart_for
+from geometry.mesh import structure_mesh
+from geometry.optics import Intrinsics, pose_from_attitude
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from simulator.coverage import band_coverage
+from simulator.cracks import build_crack
+from simulator.render import CORE_REFLECTANCE, Renderer
 
 PIER = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=3.0)
 SURFACE = SurfaceSpec(seed=3, stains=0, formwork_m=None)

@@ -11,15 +11,15 @@ import cv2
 import numpy as np
 import pytest
 
+from core.errors import UserError
 from flightplan.plan import Waypoint, write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.chart import chart_for
-from flightplan.sim.cracks import Area, build_crack, random_crack_specs
-from flightplan.sim.scene import load_scene
-from flightplan.sim.truth import crack_truth
-from flightplan.simulate import simulate
 from flightplan.spec import BranchSpec, CrackSpec, load_inspection_spec
-from pipeline.errors import UserError
+from geometry.chart import chart_for
+from simulator.cracks import Area, build_crack, random_crack_specs
+from simulator.scene import load_scene
+from simulator.simulate import simulate
+from simulator.truth import crack_truth
 from tests.contracts import assert_conforms
 from tests.fixtures import SCENES
 

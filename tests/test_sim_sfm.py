@@ -9,8 +9,8 @@ import pycolmap
 
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
+from simulator.simulate import simulate
 from tests.fixtures import TOWER
 
 

@@ -12,14 +12,14 @@ import numpy as np
 import pycolmap
 import pytest
 
-from flightplan.geodesy import wgs84_to_enu
+from core.documents import FLIGHT_LOG_COLUMNS
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.exif import read_gps
-from flightplan.sim.flightlog import HEADER
-from flightplan.sim.optics import Intrinsics, Pose, project
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
+from geometry.geodesy import wgs84_to_enu
+from geometry.optics import Intrinsics, Pose, project
+from simulator.exif import read_gps
+from simulator.simulate import simulate
 from tests.contracts import assert_conforms
 from tests.fixtures import TOWER
 
@@ -110,7 +110,7 @@ def test_outputs_follow_the_contracts(tmp_path: Path) -> None:
     out = simulate(plan, TOWER, tmp_path / "data", scale=0.15, masks=True)
     assert_conforms(out / "ground_truth.json")
     rows = list(csv.reader((out / "flight_log.csv").open()))
-    assert tuple(rows[0]) == HEADER
+    assert tuple(rows[0]) == FLIGHT_LOG_COLUMNS
     names = sorted(p.name for p in (out / "images").iterdir())
     assert len(names) == 2 and [r[0] for r in rows[1:]] == names
     for row in rows[1:]:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from core.errors import UserError
 from flightplan.spec import load_inspection_spec
-from pipeline.errors import UserError
 
 GOOD = """\
 structure:
@@ -67,7 +67,7 @@ def test_invalid_yaml_is_one_line(tmp_path):
 
 
 def _towerscan(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, timeout=120)
 
 
 @pytest.mark.parametrize(("old", "new", "words"), [

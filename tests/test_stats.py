@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.stats import norm
 
-from pipeline.stats import MAD_TO_SIGMA, mad_sigma
+from core.stats import MAD_TO_SIGMA, mad_sigma
 
 
 def test_the_factor_is_the_inverse_normal_quartile() -> None:

@@ -1,8 +1,8 @@
-"""pipeline.threads: a job's thread count comes from its option, else from the batch's share of the cores."""
+"""core.threads: a job's thread count comes from its option, else from the batch's share of the cores."""
 
 from __future__ import annotations
 
-from pipeline.threads import THREADS_ENV, cpu_threads, share_environment
+from core.threads import THREADS_ENV, cpu_threads, share_environment
 
 
 def test_an_option_count_wins_over_the_share(monkeypatch):

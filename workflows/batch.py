@@ -22,12 +22,11 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import write_json_atomic
-from pipeline.cli import EXIT_TRANSIENT
-from pipeline.errors import UserError
+from core.atomic import write_json_atomic
+from core.errors import EXIT_TRANSIENT, UserError
+from core.threads import share_environment
+from core.workspace import Workspace
 from pipeline.job import JobSpec, load_job
-from pipeline.threads import share_environment
-from pipeline.workspace import Workspace
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +88,7 @@ def run_job_process(job_path: Path, workspace: Path, environment: dict[str, str]
     ``environment``: variables to add to the child's (the batch's thread share)."""
     workspace.mkdir(parents=True, exist_ok=True)
     with open(workspace / "logs.batch.txt", "ab") as output:
-        process = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(job_path), "-w", str(workspace)],
+        process = subprocess.run([sys.executable, "-m", "cli", "run", str(job_path), "-w", str(workspace)],
                                  stdout=output, stderr=subprocess.PIPE, text=True, check=False,
                                  env={**os.environ, **(environment or {})})
         output.write(process.stderr.encode())
@@ -154,7 +153,7 @@ def run_batch(job_paths: list[Path], batch_dir: Path, max_parallel: int = 1, ret
     """Run every job of the batch on this machine, ``max_parallel`` at a time; return the results.
 
     By default each job is a child process with its share of the cores when jobs run side
-    by side (:mod:`pipeline.threads`); ``run_job`` replaces that (the Ray executor's)."""
+    by side (:mod:`core.threads`); ``run_job`` replaces that (the Ray executor's)."""
     if run_job is None:
         environment = share_environment(min(max_parallel, len(job_paths)))
         if environment:

@@ -19,14 +19,14 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
+from core.workspace import StageName, Workspace
 from flightplan.plan_stage import plan_inspection, summary_rows
-from flightplan.simulate import simulate
 from flightplan.spec import InspectionSpec, load_inspection_spec
 from pipeline.chain import run_job
 from pipeline.job import JobSpec
-from pipeline.workspace import Workspace
 from projection.evaluate import evaluate_files
 from projection.stage import mesh_file
+from simulator.simulate import simulate
 
 log = logging.getLogger(__name__)
 
@@ -73,13 +73,14 @@ def run_demo(workspace: Path, scene: Path | None = None, scale: float = 0.5,
         print(f"  {key:16} {value}")
     _timed("simulate", lambda: simulate(workspace / "plan" / "plan.json", scene, workspace / "data", scale=scale,
                                         masks=True, max_images=max_images), timings)
-    manifest = run_job(demo_job(spec, workspace), Workspace(workspace))
+    ws = Workspace(workspace)
+    manifest = run_job(demo_job(spec, workspace), ws)
     for name, record in manifest["stages"].items():
         timings[name] = float(record.get("duration_s") or 0.0)
     print("demo: time per step: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
-    cracks = workspace / "projection" / "cracks.json"
+    cracks = ws.cracks_json
     if cracks.exists():
-        mesh = mesh_file(workspace / "mesh")
+        mesh = mesh_file(ws.stage_dir(StageName.MESH))
         extra = {"mesh_error_mm": mesh_error_mm(mesh, workspace / "data" / "truth" / "structure.ply")}
         result = evaluate_files(cracks, workspace / "data" / "ground_truth.json", workspace / "evaluation.json",
                                 extra=extra)
@@ -89,9 +90,9 @@ def run_demo(workspace: Path, scene: Path | None = None, scale: float = 0.5,
                                                     "localization_mm_mean")))
         print(f"demo: mesh error median {extra['mesh_error_mm']['median']:.2f} mm, "
               f"p95 {extra['mesh_error_mm']['p95']:.2f} mm")
-    report = workspace / "report" / "report.pdf"
+    report = ws.stage_dir(StageName.REPORT) / "report.pdf"
     if report.exists():
-        print(f"demo: report {report} and model {workspace / 'report' / 'model.glb'}")
+        print(f"demo: report {report} and model {report.with_name('model.glb')}")
     return timings
 
 

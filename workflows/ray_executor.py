@@ -16,7 +16,6 @@ job is retried; the rerun resumes from its last finished stage.
 
 from __future__ import annotations
 
-import errno
 import logging
 import os
 import sys
@@ -24,16 +23,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import UserError
-from pipeline.fanout import ray_resources
+from core.errors import EXIT_OK, StageFailed, UserError, exit_status
+from core.fanout import ray_resources
+from core.workspace import StageName
 from workflows.batch import JobResult, load_batch, run_batch
 
 log = logging.getLogger(__name__)
 
-GPU_STAGES = frozenset({"segmentation", "dense"})
+GPU_STAGES = frozenset({StageName.SEGMENTATION, StageName.DENSE})
 """Stages that use a GPU when they have one (the CNN, PatchMatch / torch depth maps)."""
 
-MEMORY_HINTS_BYTES = {"sfm": 4 * 2**30, "dense": 4 * 2**30, "mesh": 4 * 2**30}
+MEMORY_HINTS_BYTES = {StageName.SFM: 4 * 2**30, StageName.DENSE: 4 * 2**30, StageName.MESH: 4 * 2**30}
 """Memory to reserve for the stages that hold a whole model (capped at half of the smallest node)."""
 
 TRANSIENT_CODE = -1
@@ -57,32 +57,21 @@ def run_stage(job_path: str, workspace: str, stage: str) -> tuple[int, str]:
     stage that fails in a Ray worker reads in the summary as it would from a local process.
     """
     import pipeline.chain  # noqa: F401  (registers every stage in this worker)
-    from pipeline.cli import EXIT_TRANSIENT, TRANSIENT_ERRORS
+    from core.workspace import Workspace
     from pipeline.job import load_job
-    from pipeline.runner import StageFailed, run_job
-    from pipeline.workspace import Workspace
+    from pipeline.runner import run_job
 
     try:
         run_job(load_job(Path(job_path)), Workspace(Path(workspace)), until=stage)
-    except UserError as err:
-        return 2, f"towerscan: error: {err}"
-    except StageFailed as err:
-        cause = err.__cause__
-        if isinstance(cause, OSError) and cause.errno == errno.ENOSPC:
-            return 2, f"towerscan: stage {err.stage} failed: disk full writing {cause.filename or 'its output'}"
-        code = EXIT_TRANSIENT if isinstance(cause, TRANSIENT_ERRORS) else 1
-        return code, f"towerscan: {err} (details in the workspace's logs/)"
-    except OSError as err:
-        if err.errno == errno.ENOSPC:
-            return 2, f"towerscan: error: disk full writing {err.filename or 'output'}"
-        return (EXIT_TRANSIENT if isinstance(err, TRANSIENT_ERRORS) else 1), f"towerscan: error: {err}"
-    return 0, ""
+    except (UserError, StageFailed, OSError) as err:
+        return exit_status(err)
+    return EXIT_OK, ""
 
 
 def stage_resources(stage: str, cluster: dict[str, float]) -> dict[str, Any]:
     """Ray resource options for one stage task, given ``ray.cluster_resources()``.
 
-    Hints are only given where the cluster can meet them (:func:`pipeline.fanout.ray_resources`):
+    Hints are only given where the cluster can meet them (:func:`core.fanout.ray_resources`):
     a task asking for a GPU on a cluster without one would wait forever instead of running on
     the CPU. On a real cluster the 4 GiB memory hint is below any node that can run SfM at all.
     """

@@ -29,7 +29,8 @@ import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
-from flightplan.export import (
+from core.atomic import write_bytes_atomic
+from flightplan.export.common import (
     heading_180,
     height_above_takeoff_m,
     home_geodetic,
@@ -38,7 +39,6 @@ from flightplan.export import (
     require_reference,
 )
 from flightplan.plan import Plan, Waypoint
-from pipeline.atomic import write_bytes_atomic
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"

@@ -11,9 +11,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from flightplan.export import height_above_takeoff_m, home_geodetic, require_geodetic, require_reference
+from core.atomic import write_text_atomic
+from flightplan.export.common import height_above_takeoff_m, home_geodetic, require_geodetic, require_reference
 from flightplan.plan import Plan, Waypoint
-from pipeline.atomic import write_text_atomic
 
 
 def _position(wp: Waypoint) -> list[float]:

@@ -27,7 +27,9 @@ import re
 from itertools import pairwise
 from pathlib import Path
 
-from flightplan.export import (
+from core.atomic import write_text_atomic
+from core.errors import UserError
+from flightplan.export.common import (
     battery_numbers,
     height_above_takeoff_m,
     home_geodetic,
@@ -36,8 +38,6 @@ from flightplan.export import (
     require_reference,
 )
 from flightplan.plan import Plan, Waypoint
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import UserError
 
 log = logging.getLogger(__name__)
 

@@ -29,7 +29,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from flightplan.export import (
+from core.atomic import write_text_atomic
+from flightplan.export.common import (
     height_above_takeoff_m,
     home_geodetic,
     mission_parameters,
@@ -37,7 +38,6 @@ from flightplan.export import (
     require_reference,
 )
 from flightplan.plan import Plan, Waypoint
-from pipeline.atomic import write_text_atomic
 
 log = logging.getLogger(__name__)
 

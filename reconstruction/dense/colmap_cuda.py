@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pycolmap
 
-from pipeline.atomic import write_text_atomic
+from core.atomic import write_text_atomic
 from reconstruction.dense.views import ViewPlan
 from reconstruction.dense.workspace import DenseWorkspace
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path, write_text_atomic
+from core.atomic import atomic_path, write_text_atomic
 
 
 def write_map(path: Path, array: np.ndarray) -> Path:

@@ -21,34 +21,37 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
 
 from reconstruction.dense.filters import box_mean
 
 
-@dataclass(frozen=True)
-class SweepOptions:
-    """Settings of the plane sweep."""
+class SweepOptions(BaseModel):
+    """Settings of the plane sweep (part of ``stages.dense``)."""
 
-    window: int = 7
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    window: Annotated[int, Field(ge=3, le=15)] = 7
     """NCC window side, px (odd)."""
-    step_px: float = 1.0
+    step_px: Annotated[float, Field(gt=0)] = 1.0
     """Largest disparity between neighbouring planes of the full sweep, px at its level."""
-    max_planes: int = 192
-    levels: int = 2
+    max_planes: Annotated[int, Field(ge=2)] = 192
+    levels: Annotated[int, Field(ge=1, le=4)] = 2
     """Pyramid levels: 1 sweeps at full size, 2 sweeps at half size and refines at full size."""
-    refine_planes: int = 9
+    refine_planes: Annotated[int, Field(ge=2)] = 9
     """Hypotheses per pixel at each finer level, spanning two coarse plane steps."""
-    top_k: int = 2
+    top_k: Annotated[int, Field(ge=1)] = 2
     """Best source scores averaged per pixel and plane (of the sources that see it)."""
-    min_ncc: float = 0.5
+    min_ncc: Annotated[float, Field(ge=-1, le=1)] = 0.5
     """Pixels whose best aggregated NCC is lower get no depth."""
-    min_texture: float = 0.008
+    min_texture: Annotated[float, Field(ge=0)] = 0.008
     """Pixels whose window's intensity std (0-1 scale) is lower get no depth: NCC is undefined there."""
-    chunk: int = 8
+    chunk: Annotated[int, Field(ge=1)] = 8
     """Planes evaluated together (memory vs speed)."""
 
 
@@ -167,7 +170,7 @@ def sweep(ref: View, sources: list[View], near: float, far: float, options: Swee
     """Best depth per reference pixel between ``near`` and ``far`` (see the module docstring)."""
     if options.levels > 1:
         coarse = sweep(ref.half(), [s.half() for s in sources], near, far,
-                       replace(options, levels=options.levels - 1))
+                       options.model_copy(update={"levels": options.levels - 1}))
         return _refine_level(_Level(ref, sources, options), coarse, near, far)
     level = _Level(ref, sources, options)
     count = _plane_count(ref, sources, near, far, options)

@@ -6,13 +6,15 @@ import contextlib
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import cv2
 import numpy as np
 import pycolmap
 import torch
+from pydantic import Field
 
-from pipeline.fanout import fan_out
+from core.fanout import fan_out
 from reconstruction.dense.consistency import PosedDepth, consistent_views
 from reconstruction.dense.diagnose import ViewQuality
 from reconstruction.dense.mapio import read_map, write_map
@@ -23,19 +25,19 @@ from reconstruction.dense.workspace import DenseWorkspace
 from reconstruction.sharpness import laplacian_variance
 
 
-@dataclass(frozen=True)
-class TorchDepthOptions:
-    """Settings of the torch backend beyond the sweep's own."""
+class TorchDepthOptions(SweepOptions):
+    """Settings of the torch backend: the sweep's, and the cross-check's and normals' beyond them."""
 
-    sweep: SweepOptions = field(default_factory=SweepOptions)
-    max_reproj_px: float = 1.0
-    max_rel_depth: float = 0.01
-    min_consistent: int = 1
-    """Source views that must agree with a depth for it to be kept."""
-    normal_window: int = 9
+    max_reproj_px: Annotated[float, Field(gt=0)] = 1.0
+    """A source view agrees with a depth when it reprojects within this many pixels ..."""
+    max_rel_depth: Annotated[float, Field(gt=0)] = 0.01
+    """... at a depth within this fraction of its own."""
+    min_consistent: Annotated[int, Field(ge=0)] = 1
+    """Source views whose depth maps must agree with a depth (geometric consistency)."""
+    normal_window: Annotated[int, Field(ge=3)] = 9
     device: str = "auto"
     """auto: CUDA when torch has it, else the CPU."""
-    num_threads: int = 0
+    num_threads: Annotated[int, Field(ge=0)] = 0
     """CPU threads for torch (0: leave torch's default)."""
 
 
@@ -141,7 +143,7 @@ def sweep_view(task: ViewTask) -> SweepOutcome:
         begin = time.perf_counter()
         ref = _view(cameras[plan.image_id], task.workspace, device)
         result = sweep(ref, [_view(cameras[s], task.workspace, device) for s in plan.sources], *plan.depth_range,
-                       task.options.sweep)
+                       task.options)
         write_map(task.workspace.depth_path(plan.name, "photometric"), result.depth.cpu().numpy())
         # Scored inside a margin: the undistorter's blank last row and column would dominate a flat image's score.
         sharpness = laplacian_variance((ref.gray[4:-4, 4:-4] * 255).byte().cpu().numpy())
@@ -173,7 +175,7 @@ def check_view(task: ViewTask) -> CheckOutcome:
 def torch_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], options: TorchDepthOptions) -> DepthMaps:
     """Depth and normal maps for every planned view, written as ``<image>.geometric.bin``.
 
-    Two passes, each a view at a time through :func:`pipeline.fanout.fan_out` (Ray tasks on
+    Two passes, each a view at a time through :func:`core.fanout.fan_out` (Ray tasks on
     the Ray executor, a GPU each where the cluster has them): the sweep of every view, then,
     once every photometric map exists, the consistency check of each against its sources'.
     The photometric maps are removed at the end: fusion reads the geometric ones.

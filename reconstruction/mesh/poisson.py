@@ -14,7 +14,7 @@ import math
 import numpy as np
 import open3d as o3d
 
-from pipeline.stats import mad_sigma
+from core.stats import mad_sigma
 
 
 def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float, scale: float = 1.1, lowest: int = 7,

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from flightplan.sim.mesh import structure_mesh
-from flightplan.spec import BoxSpec
+from geometry.mesh import structure_mesh
+from geometry.specs import BoxSpec
 from reconstruction.shapefit import ShapeFit, StructureSpec, fit_structure
 from reconstruction.similarity import Similarity
 

@@ -5,7 +5,7 @@ usage: python tests/benchmarks/bench_batch.py [OUT.json] [-w WORK] [--jobs 4] [-
 JOBS copies of one small simulated flight of the packaged tower section (every stage:
 the shipped CNN, torch depth maps, mesh, projection, report) run as one batch with the
 local executor three ways: one job at a time; two at a time as ``towerscan batch
---max-parallel 2`` runs them (each job its share of the cores, pipeline.threads); and two
+--max-parallel 2`` runs them (each job its share of the cores, core.threads); and two
 at a time with every job on all cores (``TOWERSCAN_THREADS`` and ``OMP_NUM_THREADS`` set
 to the core count), which is what the share avoids. Rows: batch wall time, jobs per
 hour, and the ratio to one at a time.
@@ -23,11 +23,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from core.threads import THREADS_ENV
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.threads import THREADS_ENV
+from simulator.simulate import simulate
 from workflows.batch import run_batch
 from workflows.demo import packaged_scene
 
@@ -63,7 +63,7 @@ def job_files(work: Path, data: Path, count: int) -> list[Path]:
 def timed_batch(jobs: list[Path], batch_dir: Path, parallel: int, all_cores: bool) -> float:
     """Wall time of one batch; every job must finish. ``all_cores``: every job's libraries on every core."""
     saved = {name: os.environ.get(name) for name in (THREADS_ENV, "OMP_NUM_THREADS")}
-    if all_cores:  # set by the user, so the batch leaves them (pipeline.threads.share_environment)
+    if all_cores:  # set by the user, so the batch leaves them (core.threads.share_environment)
         os.environ.update({name: str(os.cpu_count() or 1) for name in saved})
     try:
         begin = time.perf_counter()

@@ -38,10 +38,11 @@ import numpy as np
 import pycolmap
 import yaml
 
-from flightplan.geodesy import wgs84_to_enu
 from flightplan.spec import load_inspection_spec
+from geometry.geodesy import wgs84_to_enu
 from reconstruction.chunks import map_chunks, merge_chunks, peak_rss_mib, plan_chunks, write_chunk_database
-from reconstruction.sfm import CameraPrior, SfmOptions, incremental_options, run_sfm
+from reconstruction.mapping import CameraPrior, SfmOptions, incremental_options
+from reconstruction.sfm import run_sfm
 from reconstruction.similarity import umeyama
 
 
@@ -67,7 +68,7 @@ def simulated(work: Path, height_m: float, scale: float) -> Path:
     # Imported here: every spawned mapping process imports this module, and the renderer costs 1.5 s, 300 MiB.
     from flightplan.plan import write_plan
     from flightplan.planner import make_plan
-    from flightplan.simulate import simulate
+    from simulator.simulate import simulate
 
     work.mkdir(parents=True, exist_ok=True)
     path = work / "scene.yaml"

@@ -30,7 +30,6 @@ import torch
 
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
 from reconstruction.dense.depth import compute_depth_maps
 from reconstruction.dense.sparse import triangulate_known_poses
@@ -38,7 +37,9 @@ from reconstruction.dense.torch_backend import TorchDepthOptions
 from reconstruction.dense.views import plan_views
 from reconstruction.dense.workspace import DenseWorkspace
 from reconstruction.dense_stage import DenseOptions, MeshOptions, run_dense, run_mesh
+from reconstruction.mapping import model_gsd_m
 from reconstruction.mesh.compare import round_region, surface_agreement
+from simulator.simulate import simulate
 
 SCENE = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "tower_section.yaml"
 
@@ -51,7 +52,7 @@ def _mission(work: Path, scale: float) -> tuple[Path, float]:
     data = work / "data"
     if not (data / "truth" / "structure.ply").exists():
         simulate(write_plan(plan, work / "plan.json"), SCENE, data, scale=scale)
-    gsd_m = plan.derived["gsd_mm"] / 1000.0 * spec.camera.to_camera().width_px / round(
+    gsd_m = plan.derived.gsd_mm / 1000.0 * spec.camera.to_camera().width_px / round(
         spec.camera.to_camera().width_px * scale)
     return data, gsd_m
 
@@ -88,8 +89,9 @@ def main() -> None:
     for folder in (dense_dir, mesh_dir):
         folder.mkdir(parents=True, exist_ok=True)
     dense = run_dense(model, data / "images", dense_dir,
-                      DenseOptions(downscale=args.downscale, num_threads=args.threads), log)
-    mesh_stats = run_mesh(dense_dir, model, spec.structure, mesh_dir, MeshOptions(num_threads=args.threads), log)
+                      DenseOptions(downscale=args.downscale, num_threads=args.threads), log, model_gsd_m(model))
+    mesh_stats = run_mesh(dense_dir, model, spec.structure, mesh_dir, MeshOptions(num_threads=args.threads), log,
+                          model_gsd_m(model))
     mesh = o3d.io.read_triangle_mesh(str(mesh_dir / "mesh.ply"))
     truth = o3d.io.read_triangle_mesh(str(data / "truth" / "structure.ply"))
     region = spec.region

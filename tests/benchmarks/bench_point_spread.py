@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import write_json_atomic
+from core.atomic import write_json_atomic
 from projection.evaluate import crack_polylines
 from projection.stage import load_mesh, load_views, mesh_file
 

@@ -3,10 +3,10 @@
 usage: python tests/benchmarks/bench_render.py [OUT.json]   (default: bench_render.json in cwd)
 
 Renders full-size (2000 x 1500) views of the tower_section scene with its three cracks.
-Crack coverage is analytic (exact box filter of the pixel footprint, flightplan.sim.coverage);
+Crack coverage is analytic (exact box filter of the pixel footprint, simulator.coverage);
 the table also shows how far it is from 16 x 16 supersampling, i.e. coverage resolved to
 1/16 px. Raw ray casting is timed alone with open3d and with trimesh + embreex on the
-same rays, which is why ``flightplan.sim.raycast`` uses open3d.
+same rays, which is why ``simulator.raycast`` uses open3d.
 """
 
 from __future__ import annotations
@@ -21,18 +21,18 @@ import numpy as np
 import trimesh
 
 from flightplan.planner import make_plan
-from flightplan.sim.chart import chart_for
-from flightplan.sim.coverage import band_coverage
-from flightplan.sim.cracks import build_crack
-from flightplan.sim.exif import exif_bytes, with_exif
-from flightplan.sim.mesh import structure_mesh
-from flightplan.sim.optics import intrinsics_from_camera, pose_from_attitude
-from flightplan.sim.raycast import RayCaster
-from flightplan.sim.render import Renderer
-from flightplan.sim.scene import inspected_areas, stain_area
-from flightplan.sim.sensor import auto_exposure_gain, develop, encode_jpeg, vignetting
-from flightplan.simulate import DEFAULT_START
 from flightplan.spec import load_inspection_spec
+from geometry.chart import chart_for
+from geometry.mesh import structure_mesh
+from geometry.optics import intrinsics_from_camera, pose_from_attitude
+from simulator.coverage import band_coverage
+from simulator.cracks import build_crack
+from simulator.exif import exif_bytes, with_exif
+from simulator.raycast import RayCaster
+from simulator.render import Renderer
+from simulator.scene import inspected_areas, stain_area
+from simulator.sensor import auto_exposure_gain, develop, encode_jpeg, vignetting
+from simulator.simulate import DEFAULT_START
 
 SCENE = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "tower_section.yaml"
 

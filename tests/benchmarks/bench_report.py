@@ -20,7 +20,7 @@ import numpy as np
 
 # Run as a script from anywhere: the simulated workspace lives in the tests package at the repository root.
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from reports.stage import report  # noqa: E402
+from pipeline.commands import report_workspace  # noqa: E402
 from tests.test_report_workspace import CYLINDER, crack_entry, make_workspace  # noqa: E402
 
 
@@ -62,7 +62,7 @@ def main(argv: list[str]) -> int:
         images = [f"IMG_{i:04d}.jpg" for i in range(20)]
         work = make_workspace(Path(tmp), cracks=random_cracks(args.cracks, images), images=len(images))
         start = time.perf_counter()
-        written = report(work)
+        written = report_workspace(work)
         total = time.perf_counter() - start
         sizes = {p.name: p.stat().st_size for p in written}
     print(f"{'phase':16} {'s':>8}")

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.atomic import write_json_atomic
+from core.atomic import write_json_atomic
 from segmentation.metrics import evaluate_seg
 from segmentation.model import count_parameters, fuse_for_inference, load_checkpoint
 from segmentation.segment import DEFAULT_WEIGHTS, SegmentConfig, segment, segment_image
@@ -106,7 +106,7 @@ def crackforest_f1(root: Path) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for mode in ("cnn", "otsu"):
-            d = segment(root / "images", Path(tmp) / mode, SegmentConfig(mode=mode, progress=False))
+            d = segment(root / "images", Path(tmp) / mode, SegmentConfig(mode=mode), progress=False)
             r = evaluate_seg(d, root / "masks")
             out[mode] = {
                 "pixel_f1_tol2": r["pixel"]["tolerant"]["f1"],

@@ -9,7 +9,7 @@
 - Optional simulated mission (``--sim-mission SCENE.yaml``; issue #6): the scene's plan,
   ``--sim-images`` stops spread evenly over the mission (one shot each), rendered at
   ``--sim-scale`` with truth masks, joint masks and true widths
-  (``flightplan.sim.joint_masks``); CNN and Otsu scored for grid AP, Dice, pixel F1,
+  (``simulator.joint_masks``); CNN and Otsu scored for grid AP, Dice, pixel F1,
   joint false cracks per 10 images and width error (px) on 2–10 px cracks.
   ``--sim-width-scale F`` multiplies every crack width of the scene by F (the tower
   scene's 0.2–1.5 mm cracks are 0.4–3 px at its 0.48 mm GSD, mostly below the 2–10 px
@@ -32,16 +32,16 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from cli.main import parse_flip_gate
+from core.atomic import write_json_atomic
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.joint_masks import write_seg_truth
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from pipeline.atomic import write_json_atomic
-from pipeline.cli import parse_flip_gate
 from segmentation.data import mask_samples, split, yolo_samples
 from segmentation.metrics import evaluate_seg
 from segmentation.segment import SegmentConfig, segment
+from simulator.joint_masks import write_seg_truth
+from simulator.simulate import simulate
 
 
 def score(images: list[Path], truth: dict[str, Path], mode: str, tmp: Path, base: SegmentConfig) -> dict:
@@ -50,7 +50,7 @@ def score(images: list[Path], truth: dict[str, Path], mode: str, tmp: Path, base
     truth_dir.mkdir()
     for stem, path in truth.items():
         os.symlink(path, truth_dir / f"{stem}{path.suffix}")
-    out = segment(images, tmp / f"out_{mode}", replace(base, mode=mode))
+    out = segment(images, tmp / f"out_{mode}", base.model_copy(update={"mode": mode}), progress=False)
     r = evaluate_seg(out, truth_dir)
     r.pop("per_image")
     return r
@@ -117,7 +117,8 @@ def sim_mission(scene: Path, scale: float, n_images: int, width_scale: float, tm
     rows = {}
     for mode in ("cnn", "otsu"):
         t0 = time.monotonic()
-        out = segment(data / "images", tmp / f"sim_out_{mode}", replace(base, mode=mode))
+        out = segment(data / "images", tmp / f"sim_out_{mode}", base.model_copy(update={"mode": mode}),
+                      progress=False)
         timings[f"segment_{mode}_s"] = round(time.monotonic() - t0, 1)
         r = evaluate_seg(out, data / "truth" / "masks")  # joints/ and widths/ beside masks/
         r.pop("per_image")
@@ -144,7 +145,7 @@ def main() -> None:
     options = {"weights": args.weights} if args.weights else {}
     if "flip_average_above" in args:
         options["flip_average_above"] = args.flip_average_above
-    base = SegmentConfig(progress=False, **options)
+    base = SegmentConfig(**options)
     result = {}
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)

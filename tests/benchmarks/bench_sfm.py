@@ -33,18 +33,20 @@ import numpy as np
 import pycolmap
 import yaml
 
-from flightplan.geodesy import wgs84_to_enu
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
-from flightplan.sim.optics import Intrinsics, Pose, project
-from flightplan.simulate import simulate
 from flightplan.spec import load_inspection_spec
-from flightplan.structures import radius_at, round_normal, round_point
+from geometry.geodesy import wgs84_to_enu
+from geometry.optics import Intrinsics, Pose, project
+from geometry.structures import radius_at, round_normal, round_point
+from pipeline.commands import reconstruct
 from reconstruction.frames import read_selected
 from reconstruction.georegister import GeoOptions, georegister
-from reconstruction.sfm import SfmOptions, run_sfm
+from reconstruction.mapping import SfmOptions
+from reconstruction.sfm import run_sfm
 from reconstruction.similarity import rotation_angle_deg, umeyama
-from reconstruction.stage import camera_prior, reconstruct
+from reconstruction.stage import camera_prior
+from simulator.simulate import simulate
 
 SCENE = Path("/work/shared/scenes/tower_section.yaml")
 

@@ -30,7 +30,7 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_seg import UNet, crackforest_f1, synthetic_image, unet_seconds  # noqa: E402
 
-from pipeline.atomic import write_json_atomic  # noqa: E402
+from core.atomic import write_json_atomic  # noqa: E402
 from segmentation.data import mask_samples, split  # noqa: E402
 from segmentation.io import IMAGE_SUFFIXES, read_gray  # noqa: E402
 from segmentation.metrics import Counts, pixel_counts  # noqa: E402

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightplan.sim.chart import Chart
 from flightplan.spec import BranchSpec, CrackSpec
-from flightplan.structures import FACES
+from geometry.chart import Chart
+from geometry.structures import FACES
 
 STEP_M = 0.001
 """Spacing of path vertices on the surface: a helix sampled at 1 mm on a 1.75 m radius deviates

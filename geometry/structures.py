@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 
 FACES = ("north", "east", "south", "west")
 """Box faces in clockwise order seen from above."""

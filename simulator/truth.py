@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from flightplan.sim.chart import Chart
-from flightplan.sim.cracks import Crack, CrackPath
-from flightplan.sim.optics import Intrinsics, Pose
-from pipeline.atomic import write_text_atomic
+from core.atomic import write_text_atomic
+from geometry.chart import Chart
+from geometry.optics import Intrinsics, Pose
+from simulator.cracks import Crack, CrackPath
 
 CRACKS_SCHEMA = "towerscan.cracks/1"
 ORIENTATION_TOLERANCE_DEG = 30.0

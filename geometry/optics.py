@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flightplan.camera import Camera
+from geometry.camera import Camera
 
 
 @dataclass(frozen=True)

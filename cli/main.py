@@ -1,4 +1,4 @@
-"""The ``towerscan`` command line: a thin layer over the stage functions.
+"""The ``towerscan`` command line: a thin layer over the pipeline, the stage functions and the workflows.
 
 The library raises; only this module turns errors into exit codes: a
 :class:`UserError` is one line on stderr and exit 2, a failed stage exit 1, and
@@ -8,7 +8,6 @@ The library raises; only this module turns errors into exit codes: a
 from __future__ import annotations
 
 import argparse
-import errno
 import logging
 import math
 import sys
@@ -17,21 +16,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from pipeline import __version__
-from pipeline.errors import UserError
-from pipeline.logs import configure_console
-from pipeline.workspace import Workspace
+from core import __version__
+from core.errors import StageFailed, UserError, exit_status
+from core.logs import configure_console
+from core.workspace import StageName, Workspace
 
 if TYPE_CHECKING:
     from pipeline.job import JobSpec
 
 log = logging.getLogger("towerscan.cli")
-
-EXIT_TRANSIENT = 75
-"""Exit code of a run that failed for a reason worth retrying (BSD's EX_TEMPFAIL); the batch retries it."""
-
-TRANSIENT_ERRORS = (TimeoutError, ConnectionError, BlockingIOError, InterruptedError)
-
 
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is a single line (and exit 2, as argparse does)."""
@@ -76,7 +69,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Render the planned mission over a scene with known cracks (images, flight log, truth)."""
-    from flightplan.simulate import simulate
+    from simulator.simulate import simulate
 
     out = simulate(Path(args.plan), Path(args.scene), Path(args.output), video=args.video, scale=args.scale,
                    masks=args.masks, training=args.training, random_cracks=args.random_cracks,
@@ -102,8 +95,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     """Reconstruct images (or a video) into a workspace: frames, SfM and georegistration, dense, mesh."""
     import yaml
 
-    import pipeline.chain  # noqa: F401  (registers every stage)
-    from reconstruction.stage import reconstruct
+    from pipeline.commands import reconstruct
 
     structure = None
     if args.structure:
@@ -120,10 +112,6 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
 def cmd_segment(args: argparse.Namespace) -> int:
     """Find cracks in images: per image a mask, a confidence grid and width features."""
-    from dataclasses import replace
-
-    from segmentation.stage import SegmentationOptions
-
     # Only the flags given on the command line: with -w they override the job's stages.segmentation.
     flags = {key: getattr(args, key) for key in ("mode", "weights", "flip_average_above") if key in args}
     if args.workspace:
@@ -132,10 +120,10 @@ def cmd_segment(args: argparse.Namespace) -> int:
         return _segment_workspace(Workspace(Path(args.workspace)), flags, overwrite=args.overwrite)
     if not args.images or not args.output:
         raise UserError("segment: give IMAGES and -o OUT, or -w WORKSPACE")
-    from segmentation.segment import segment
+    from segmentation.segment import SegmentConfig, segment
 
-    config = replace(SegmentationOptions.model_validate(flags).config(), overwrite=args.overwrite)
-    print(segment(Path(args.images), Path(args.output), config))
+    print(segment(Path(args.images), Path(args.output), SegmentConfig.model_validate(flags),
+                  overwrite=args.overwrite))
     return 0
 
 
@@ -145,9 +133,10 @@ def _segment_workspace(workspace: Workspace, flags: dict[str, Any], overwrite: b
     from pipeline.chain import run_job
 
     job = _workspace_job(workspace)
-    job.stages["segmentation"] = {**job.stages.get("segmentation", {}), **flags}
-    run_job(job, workspace, rerun_from="segmentation" if overwrite else None, until="segmentation")
-    print(workspace.stage_dir("segmentation"))
+    stage = StageName.SEGMENTATION
+    job.stages[stage] = {**job.stages.get(stage, {}), **flags}
+    run_job(job, workspace, rerun_from=stage if overwrite else None, until=stage)
+    print(workspace.stage_dir(stage))
     return 0
 
 
@@ -192,16 +181,16 @@ def cmd_project(args: argparse.Namespace) -> int:
     from pipeline.chain import run_job
 
     workspace = Workspace(Path(args.workspace))
-    run_job(_workspace_job(workspace), workspace, rerun_from="projection", until="projection")
-    print(workspace.stage_dir("projection") / "cracks.json")
+    run_job(_workspace_job(workspace), workspace, rerun_from=StageName.PROJECTION, until=StageName.PROJECTION)
+    print(workspace.cracks_json)
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write the condition report (PDF, GLB, CSV, GeoJSON) of a workspace."""
-    from reports.stage import report
+    from pipeline.commands import report_workspace
 
-    for path in report(Path(args.workspace)):
+    for path in report_workspace(Path(args.workspace)):
         print(path)
     return 0
 
@@ -385,35 +374,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     verbose = getattr(args, "verbose", False)
     configure_console(verbose)
-    from pipeline.runner import StageFailed
-
     try:
         return args.func(args)
-    except UserError as err:
-        print(f"towerscan: error: {err}", file=sys.stderr)
-        return 2
-    except StageFailed as err:
-        if verbose:
+    except (UserError, StageFailed, OSError, KeyboardInterrupt) as err:
+        if verbose and not isinstance(err, UserError | KeyboardInterrupt):
             traceback.print_exc()
-        cause = err.__cause__
-        if isinstance(cause, OSError) and cause.errno == errno.ENOSPC:
-            print(f"towerscan: stage {err.stage} failed: disk full writing {cause.filename or 'its output'}",
-                  file=sys.stderr)
-            return 2
-        print(f"towerscan: {err} (details in the workspace's logs/)", file=sys.stderr)
-        return EXIT_TRANSIENT if isinstance(cause, TRANSIENT_ERRORS) else 1
-    except KeyboardInterrupt:
-        print("towerscan: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
-    except OSError as err:
-        if verbose:
-            traceback.print_exc()
-        if err.errno == errno.ENOSPC:
-            print(f"towerscan: error: disk full writing {err.filename or 'output'}", file=sys.stderr)
-            return 2
-        print(f"towerscan: error: {err}", file=sys.stderr)
-        return EXIT_TRANSIENT if isinstance(err, TRANSIENT_ERRORS) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        code, line = exit_status(err)
+        print(line, file=sys.stderr)
+        return code

@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flightplan.geodesy import enu_to_wgs84
-from pipeline.atomic import write_text_atomic
-
-HEADER = ("image", "time_utc", "lat", "lon", "alt_m", "yaw_deg", "gimbal_pitch_deg")
+from core.atomic import write_text_atomic
+from core.documents import FLIGHT_LOG_COLUMNS
+from geometry.geodesy import enu_to_wgs84
 
 
 @dataclass(frozen=True)
@@ -50,7 +49,7 @@ def write_flight_log(path: Path, rows: list[LogRow]) -> Path:
     """Write the CSV atomically; time in ISO 8601 with milliseconds and 'Z'."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(HEADER)
+    writer.writerow(FLIGHT_LOG_COLUMNS)
     for row in rows:
         writer.writerow([row.image, row.time_utc.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z",
                          f"{row.lat:.9f}", f"{row.lon:.9f}", f"{row.alt_m:.4f}",

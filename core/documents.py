@@ -1,4 +1,4 @@
-"""Reading the JSON documents stages exchange: one place for the checks every reader makes."""
+"""The documents stages exchange: one place for the checks every JSON reader makes, and the flight log's columns."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import UserError
+from core.errors import UserError
+
+FLIGHT_LOG_COLUMNS = ("image", "time_utc", "lat", "lon", "alt_m", "yaw_deg", "gimbal_pitch_deg")
+"""The flight log CSV's header (CONTRACTS.md, "Flight log CSV"): what the simulator writes and the frames read."""
 
 
 def read_document(path: Path, schema: str | None = None, what: str = "JSON") -> dict[str, Any]:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import FACES, face_direction, face_normal, face_point, face_width_m, radius_at, top_radius_m
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import FACES, face_direction, face_normal, face_point, face_width_m, radius_at, top_radius_m
 
 LATERAL = 0
 """Chart id of a round structure's side (box faces are 0..3 in ``FACES`` order)."""

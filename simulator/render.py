@@ -18,15 +18,16 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from flightplan.sim.chart import Chart, chart_for
-from flightplan.sim.concrete import Concrete, SurfaceImage
-from flightplan.sim.coverage import band_coverage, inside_fraction
-from flightplan.sim.cracks import Crack, CrackPath
-from flightplan.sim.mesh import structure_mesh
-from flightplan.sim.noise import Octave
-from flightplan.sim.optics import Intrinsics, Pose, camera_rays, project
-from flightplan.sim.raycast import RayCaster
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec, SurfaceSpec
+from flightplan.spec import SurfaceSpec
+from geometry.chart import Chart, chart_for
+from geometry.mesh import structure_mesh
+from geometry.optics import Intrinsics, Pose, camera_rays, project
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from simulator.concrete import Concrete, SurfaceImage
+from simulator.coverage import band_coverage, inside_fraction
+from simulator.cracks import Crack, CrackPath
+from simulator.noise import Octave
+from simulator.raycast import RayCaster
 
 CORE_REFLECTANCE = 0.1
 """Radiance of a crack's core relative to the concrete around it (a shadowed gap)."""

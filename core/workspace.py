@@ -10,13 +10,60 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import write_json_atomic
-from pipeline.errors import UserError
+from core.atomic import write_json_atomic
+from core.errors import UserError
 
 MANIFEST_SCHEMA = "towerscan.manifest/1"
+
+
+class StageName(StrEnum):
+    """Every stage of the contract, in chain order; each names its folder in the workspace."""
+
+    FRAMES = "frames"
+    SFM = "sfm"
+    DENSE = "dense"
+    MESH = "mesh"
+    SEGMENTATION = "segmentation"
+    PROJECTION = "projection"
+    REPORT = "report"
+
+
+STAGE_NAMES = tuple(StageName)
+"""The stage names in chain order (``stages:`` keys, ``--rerun-from``, ``--until``)."""
+
+# The files stages exchange (CONTRACTS.md): each name once, for the stage that writes it and those that read it.
+STATS_JSON = "stats.json"
+"""Every stage's statistics (``towerscan.<stage>-stats/1``)."""
+SELECTED_CSV = "selected.csv"
+"""frames/: the selected frames, their cameras and positions."""
+FRAME_IMAGES = "images"
+"""frames/: the selected images under their job names."""
+SFM_MODEL = "model"
+"""sfm/: the georegistered COLMAP binary model."""
+CRACKS_JSON = "cracks.json"
+"""projection/: the cracks (``towerscan.cracks/1``)."""
+REVIEW_YAML = "review.yaml"
+"""The workspace's root: the inspector's decisions on the cracks."""
+
+
+@dataclass(frozen=True)
+class StageFiles:
+    """The folder of one stage and the files in it that others read."""
+
+    root: Path
+
+    @property
+    def stats(self) -> Path:
+        """``stats.json``."""
+        return self.root / STATS_JSON
+
+    def read_stats(self) -> dict[str, Any]:
+        """``stats.json`` as written (empty when the stage wrote none)."""
+        return json.loads(self.stats.read_text(encoding="utf-8")) if self.stats.is_file() else {}
 
 
 def utc_now() -> str:
@@ -48,6 +95,20 @@ class Workspace:
     def stage_dir(self, stage: str) -> Path:
         """The output folder of ``stage``."""
         return self.root / stage
+
+    def stage(self, stage: str) -> StageFiles:
+        """The folder of ``stage`` and its files."""
+        return StageFiles(self.stage_dir(stage))
+
+    @property
+    def cracks_json(self) -> Path:
+        """``projection/cracks.json``."""
+        return self.stage_dir(StageName.PROJECTION) / CRACKS_JSON
+
+    @property
+    def review_yaml(self) -> Path:
+        """``review.yaml``: the inspector's review, read by the report."""
+        return self.root / REVIEW_YAML
 
     def create(self) -> Workspace:
         """Make the folder and its ``logs/``; a file in the way is a :class:`UserError`."""

@@ -12,7 +12,7 @@ from fractions import Fraction
 
 import piexif
 
-from flightplan.camera import Camera
+from geometry.camera import Camera
 
 
 def _rational(value: float, denominator: int) -> tuple[int, int]:

@@ -1,9 +1,9 @@
-"""The mission simulator's parts, one job per module (the stage itself is ``flightplan.simulate``).
+"""The mission simulator, one job per module (the command itself is ``simulator.simulate``).
 
-- ``chart``: analytic surface coordinates of the structures (hits to coordinates and back);
-- ``mesh``: the structure's triangle mesh (faceting below 0.1 mm) and its PLY file;
-- ``raycast``: first hits of camera rays on that mesh (Embree through open3d);
-- ``optics``: COLMAP intrinsics, pixel rays with radial distortion, poses, projection;
+A client of :mod:`geometry` (the structures' surface charts and meshes, the camera models);
+no production module imports it.
+
+- ``raycast``: first hits of camera rays on the structure's mesh (Embree through open3d);
 - ``coverage``: exact box-filtered coverage of straight bands (cracks, joints, lines);
 - ``noise``: seeded multi-octave value noise on the surface, filtered by the pixel footprint;
 - ``concrete``: the concrete's albedo (noise, aggregate, pores, formwork, joints, stains);

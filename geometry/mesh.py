@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from flightplan.sim.chart import CAP_BOTTOM, CAP_TOP, LATERAL
-from flightplan.spec import BoxSpec, CylinderSpec, FrustumSpec
-from flightplan.structures import FACES, face_point, face_width_m, top_radius_m
-from pipeline.atomic import write_bytes_atomic
+from core.atomic import write_bytes_atomic
+from geometry.chart import CAP_BOTTOM, CAP_TOP, LATERAL
+from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
+from geometry.structures import FACES, face_point, face_width_m, top_radius_m
 
 CHORD_ERROR_M = 5e-5
 """Largest distance between the true round surface and a facet (half the 0.1 mm budget)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flightplan.geometry import footprint_m
+from geometry.imaging import footprint_m
 
 
 @dataclass(frozen=True)

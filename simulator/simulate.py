@@ -11,7 +11,7 @@ writes into ``DATA/``:
 - ``truth/``: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (the true cameras, COLMAP
   text) and ``structure.ply``; with ``masks``, ``truth/masks/<stem>.png`` (255 = crack);
 - with ``training``, ``train/images|masks|labels/<stem>_r<row>_c<col>.png``: 341x227 patches,
-  their masks and grid labels (``flightplan.sim.tiles``).
+  their masks and grid labels (``simulator.tiles``).
 
 The camera and the route come from the plan; appearance, cracks and sensor effects from
 the scene. Every file is written atomically; the same inputs give the same bytes.
@@ -28,21 +28,21 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from core.atomic import atomic_path, write_bytes_atomic, write_json_atomic
+from core.errors import UserError
 from flightplan.plan import Plan, read_plan
-from flightplan.sim.cracks import build_crack, random_crack_specs
-from flightplan.sim.exif import exif_bytes, with_exif
-from flightplan.sim.flightlog import LogRow, at_time, gps_fixes, write_flight_log
-from flightplan.sim.mesh import structure_mesh, write_ply
-from flightplan.sim.optics import Intrinsics, Pose, intrinsics_from_camera, pose_from_attitude
-from flightplan.sim.render import MASK_COVERAGE, Renderer, Rendering
-from flightplan.sim.scene import check_same_structure, inspected_areas, load_scene, stain_area
-from flightplan.sim.sensor import auto_exposure_gain, develop, encode_jpeg, vignetting
-from flightplan.sim.tiles import patches
-from flightplan.sim.trajectory import Timeline
-from flightplan.sim.truth import ground_truth, write_colmap_model
 from flightplan.spec import InspectionSpec, SimulationSpec
-from pipeline.atomic import atomic_path, write_bytes_atomic, write_json_atomic
-from pipeline.errors import UserError
+from geometry.mesh import structure_mesh, write_ply
+from geometry.optics import Intrinsics, Pose, intrinsics_from_camera, pose_from_attitude
+from simulator.cracks import build_crack, random_crack_specs
+from simulator.exif import exif_bytes, with_exif
+from simulator.flightlog import LogRow, at_time, gps_fixes, write_flight_log
+from simulator.render import MASK_COVERAGE, Renderer, Rendering
+from simulator.scene import check_same_structure, inspected_areas, load_scene, stain_area
+from simulator.sensor import auto_exposure_gain, develop, encode_jpeg, vignetting
+from simulator.tiles import patches
+from simulator.trajectory import Timeline
+from simulator.truth import ground_truth, write_colmap_model
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,7 @@ def _video(renderer: Renderer, plan: Plan, intr: Intrinsics, sim: SimulationSpec
     timeline = Timeline(plan)
     times = timeline.frame_times(sim.video_fps)[:max_images]
     falloff = vignetting(intr.width, intr.height, intr.cx, intr.cy, sim.vignetting)
-    standoff = float(plan.derived.get("standoff_m", 1.0))
+    standoff = float(plan.derived.standoff_m)
     exposure_s = 0.5 / sim.video_fps  # a 180-degree shutter
     path = writer.out_dir / "video.mp4"
     with atomic_path(path) as tmp:
@@ -187,7 +187,7 @@ def simulate(plan_path: Path, scene_path: Path, out_dir: Path, video: bool = Fal
              intr.width, intr.height, ", video" if video else "")
     (_video if video else _stills)(renderer, plan, intr, sim, reference, start_time, writer, max_images)
     write_flight_log(out_dir / "flight_log.csv", writer.rows)
-    gsd_mm = float(plan.derived.get("gsd_mm", 0.0)) * plan.camera.width_px / intr.width
+    gsd_mm = float(plan.derived.gsd_mm) * plan.camera.width_px / intr.width
     write_json_atomic(out_dir / "ground_truth.json", ground_truth(chart, cracks, writer.seen, reference, gsd_mm))
     write_colmap_model(out_dir / "truth", intr, writer.poses)
     vertices, triangles, _ = structure_mesh(spec.structure)

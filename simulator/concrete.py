@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightplan.sim.coverage import band_coverage
-from flightplan.sim.noise import Octave, seam_blend
 from flightplan.spec import SurfaceSpec
+from simulator.coverage import band_coverage
+from simulator.noise import Octave, seam_blend
 
 TONE_OCTAVES = ((1.6, 0.07), (0.55, 0.06), (0.18, 0.05), (0.06, 0.045), (0.02, 0.04),
                 (0.007, 0.045), (0.0025, 0.05), (0.0009, 0.045))

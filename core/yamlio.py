@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from pipeline.errors import UserError
+from core.errors import UserError
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
 

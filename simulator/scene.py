@@ -12,13 +12,14 @@ import math
 from pathlib import Path
 from typing import Any
 
+from core.errors import UserError
+from core.yamlio import load_model, read_yaml
 from flightplan.plan import Plan
-from flightplan.sim.chart import Chart, RoundChart, chart_for
-from flightplan.sim.cracks import Area
-from flightplan.spec import BoxSpec, CrackSpec, InspectionSpec
-from flightplan.structures import FACES, face_width_m
-from pipeline.errors import UserError
-from pipeline.yamlio import load_model, read_yaml
+from flightplan.spec import CrackSpec, InspectionSpec
+from geometry.chart import Chart, RoundChart, chart_for
+from geometry.specs import BoxSpec
+from geometry.structures import FACES, face_width_m
+from simulator.cracks import Area
 
 STRUCTURE_TOLERANCE = 1e-6
 """Numbers of the scene's and the plan's structure may differ by this (metres, degrees)."""

@@ -19,7 +19,7 @@ crack, between the two edge lines: with T the path tangent, N the surface normal
 B = N x T the in-surface normal of the crack, the edges pass through P +- (w/2) B;
 projecting both and taking their separation along the image normal of the projected
 crack gives w / |n^T J| (J the pixel-to-surface Jacobian), the same band width the
-renderer's coverage integrates (``flightplan.sim.coverage``), so the figure is exact
+renderer's coverage integrates (``simulator.coverage``), so the figure is exact
 wherever the projection is locally affine (everywhere at 1 mm vertex spacing).
 
 Visibility: a vertex is kept when it projects inside the image, in front of the camera,
@@ -37,14 +37,14 @@ import cv2
 import numpy as np
 import pycolmap
 
-from flightplan.sim.chart import CAP_TOP
-from flightplan.sim.concrete import JOINT_SOFTNESS_M, SurfaceImage
-from flightplan.sim.optics import Intrinsics, Pose, project
-from flightplan.sim.render import Renderer
-from flightplan.sim.scene import inspected_areas, load_scene, stain_area
+from core.atomic import write_bytes_atomic, write_json_atomic
+from core.errors import UserError
 from flightplan.spec import JointSpec
-from pipeline.atomic import write_bytes_atomic, write_json_atomic
-from pipeline.errors import UserError
+from geometry.chart import CAP_TOP
+from geometry.optics import Intrinsics, Pose, project
+from simulator.concrete import JOINT_SOFTNESS_M, SurfaceImage
+from simulator.render import Renderer
+from simulator.scene import inspected_areas, load_scene, stain_area
 
 WIDTHS_SCHEMA = "towerscan.sim-widths/1"
 

@@ -1,0 +1,1 @@
+"""The ``towerscan`` command line: the top layer, over the pipeline and the batch workflows."""
