@@ -224,6 +224,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_random_scene(args: argparse.Namespace) -> int:
+    """Draw a random scene (a tower section or a pier, cracks, distractors) from a seed; print the seed."""
+    from simulator.random_scene import RandomSceneOptions, new_seed, write_random_scene
+
+    seed = args.seed if args.seed is not None else new_seed()
+    options = RandomSceneOptions(scale=args.scale, distractors=not args.no_distractors)
+    scene = write_random_scene(Path(args.output), seed, options)
+    print(f"random-scene: seed {seed}: {scene.spec.structure.type}, {len(scene.spec.cracks)} cracks "
+          f"({', '.join(sorted(set(scene.crack_kinds.values())))}), {len(scene.spec.surface.marks)} marks -> "
+          f"{args.output}")
+    return 0
+
+
 Command = tuple[str, Callable[[argparse.Namespace], int], Callable[[argparse.ArgumentParser], None]]
 
 
@@ -334,6 +347,25 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-images", type=int, metavar="N", help="simulate only the first N images")
 
 
+def _scale(text: str) -> float:
+    """``--scale``: a fraction of the camera's pixel grid, over 0 and at most 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a scale over 0 and at most 1, got {text!r}")
+    return value
+
+
+def _random_scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-o", "--output", required=True, help="scene YAML to write")
+    p.add_argument("--seed", type=int, help="the scene's seed (default: a new one, printed)")
+    p.add_argument("--scale", type=_scale, default=0.5,
+                   help="the --scale the scene will be simulated at; its GSD is drawn for it (default 0.5)")
+    p.add_argument("--no-distractors", action="store_true", help="no paint, streaks, cables, bolts or openings")
+
+
 COMMANDS: list[Command] = [
     ("plan", cmd_plan, _plan_args),
     ("run", cmd_run, _run_args),
@@ -347,6 +379,7 @@ COMMANDS: list[Command] = [
     ("report", cmd_report, _workspace_args),
     ("batch", cmd_batch, _batch_args),
     ("demo", cmd_demo, _demo_args),
+    ("random-scene", cmd_random_scene, _random_scene_args),
 ]
 
 

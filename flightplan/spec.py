@@ -88,6 +88,30 @@ class JointSpec(Strict):
     width_mm: PositiveFloat
 
 
+MarkKind = Literal["paint", "rust", "rain", "cable", "ladder", "bolt", "flange", "moss", "opening"]
+"""What a mark stands for: the distractors a real tower or pier shows an inspector's camera."""
+
+
+class MarkSpec(Strict):
+    """A band painted on the surface along ``points`` (the crack's coordinate form), not a crack.
+
+    ``albedo_factor`` multiplies the concrete's albedo under the band (below 1: darker, a
+    rust streak, a cable, an opening's shadow; above 1: brighter, white paint, a steel
+    flange). The band's edges are soft over half its width, as a crack's are.
+    """
+
+    kind: MarkKind
+    points: list[list[float | str]] = Field(min_length=2)
+    width_mm: float | list[float]
+    albedo_factor: PositiveFloat
+
+    @model_validator(mode="after")
+    def _well_formed(self) -> MarkSpec:
+        _check_point_forms(f"{self.kind} mark", self.points)
+        _check_widths(f"{self.kind} mark", self.width_mm, len(self.points))
+        return self
+
+
 class SurfaceSpec(Strict):
     """Appearance of the concrete for the simulator."""
 
@@ -101,6 +125,8 @@ class SurfaceSpec(Strict):
     sun_azimuth_deg: float | None = None
     """Compass direction of the sun; default drawn from ``seed``."""
     sun_elevation_deg: Annotated[float, Field(ge=0, le=90)] = 35.0
+    marks: list[MarkSpec] = Field(default_factory=list)
+    """Things on the surface that are not cracks (paint, streaks, cables, bolts, openings): never in the truth."""
 
 
 def _check_widths(owner: str, widths: float | list[float], n_points: int) -> None:

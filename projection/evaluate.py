@@ -127,14 +127,34 @@ def _match_detections(detected: dict[str, Any], truth_lines: list, tolerance_m: 
     return detections
 
 
-def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm: float) -> dict[str, Any]:
-    """One true crack against the detections it owns: lengths, localisation, width error."""
+def found_fraction(truth_lines: list[Polyline], detected_lines: list[Polyline], min_width_mm: float,
+                   tolerance_m: float) -> float | None:
+    """Share of a true crack's length at least ``min_width_mm`` wide that lies within ``tolerance_m`` of a detection.
+
+    Unlike the length error it cannot be made good by detecting too much elsewhere: the
+    measure of "found over 90 % of its length" (None where no part is that wide).
+    """
+    samples = [line.resampled(max(tolerance_m / 4.0, 1e-3)) for line in truth_lines]
+    points = np.concatenate([s.points for s in samples])
+    wide = np.concatenate([s.widths_mm for s in samples]) >= min_width_mm
+    if not wide.any():
+        return None
+    if not detected_lines:
+        return 0.0
+    return float(np.mean(nearest_on_polylines(points[wide], detected_lines)[0] <= tolerance_m))
+
+
+def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm: float,
+               tolerance_m: float) -> dict[str, Any]:
+    """One true crack against the detections it owns: lengths, share found, localisation, width error."""
     true_length_mm = sum(line.length_m for line in main) * 1000.0
     resolved_mm = sum(resolved_length_m(line, gsd_mm) for line in main) * 1000.0 if gsd_mm else true_length_mm
     row: dict[str, Any] = {"truth_id": crack["id"], "detected_ids": [str(d.crack["id"]) for d in mine],
                            "max_width_mm": crack["max_width_mm"], "length_mm": true_length_mm,
                            "resolved_length_mm": resolved_mm,
-                           "resolvable": crack["max_width_mm"] >= gsd_mm}
+                           "resolvable": crack["max_width_mm"] >= gsd_mm,
+                           "found_fraction": found_fraction(main, [line for d in mine for line in
+                                                                   crack_polylines(d.crack)], gsd_mm, tolerance_m)}
     if not mine:
         return row
     points = np.concatenate([d.points for d in mine])
@@ -161,8 +181,10 @@ def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: floa
     truth_lines = [crack_polylines(c) for c in truth_cracks]
     detections = _match_detections(detected, truth_lines, tolerance_m, max(tolerance_m / 4.0, 1e-3))
     false_positives = [str(d.crack["id"]) for d in detections if d.owner is None]
-    rows = [_truth_row(crack, truth_lines[index], [d for d in detections if d.owner == index], gsd_mm)
+    rows = [_truth_row(crack, truth_lines[index], [d for d in detections if d.owner == index], gsd_mm, tolerance_m)
             for index, crack in enumerate(truth_cracks)]
+    distractors = [[Polyline(np.asarray(d["polyline_m"], float).reshape(-1, 3), np.asarray(d["widths_mm"], float))]
+                   for d in truth.get("distractors", [])]
     resolvable = [row for row in rows if row["resolvable"]]
 
     def mean(key: str) -> float | None:
@@ -180,6 +202,11 @@ def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: floa
         # As recall: a crack narrower than a pixel is found in stretches, and may be found twice.
         "duplicates_resolvable": sum(max(0, len(r["detected_ids"]) - 1) for r in resolvable),
         "false_positives": false_positives,
+        # A false crack that lies mostly on a distractor the simulator painted (a streak, a cable, a frame).
+        "false_positives_on_distractors": [
+            str(d.crack["id"]) for d in detections if d.owner is None and any(
+                np.mean(nearest_on_polylines(d.points, lines)[0] <= tolerance_m + lines[0].widths_mm.max() / 2000.0)
+                >= 0.5 for lines in distractors)],
         "length_rel_err_mean": mean("length_rel_err"),
         "width_rel_err_mean": mean("width_rel_err"),
         "localization_mm_mean": mean("localization_mm"),

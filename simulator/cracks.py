@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightplan.spec import BranchSpec, CrackSpec
+from flightplan.spec import BranchSpec, CrackSpec, MarkSpec
 from geometry.chart import Chart
 from geometry.structures import FACES
 
@@ -93,7 +93,7 @@ def _meander(chart: Chart, c1: np.ndarray, c2: np.ndarray, amplitude_m: float,
 
 
 def _path(owner: str, chart: Chart, points: list[list[float | str]], width_mm: float | list[float],
-          tortuosity_mm: float | None, rng: np.random.Generator) -> CrackPath:
+          tortuosity_mm: float | None, rng: np.random.Generator | None) -> CrackPath:
     parsed = [chart.parse(point) for point in points]
     charts = {p[0] for p in parsed}
     if len(charts) > 1:
@@ -104,7 +104,7 @@ def _path(owner: str, chart: Chart, points: list[list[float | str]], width_mm: f
         c1 = np.unwrap(c1, period=chart.c1_period)
     widths = np.broadcast_to(np.asarray(width_mm, dtype=float) / 1000.0, c1.shape)
     c1, c2, widths = _densify(chart, c1, c2, widths)
-    if tortuosity_mm:
+    if tortuosity_mm and rng is not None:
         c1, c2 = _meander(chart, c1, c2, tortuosity_mm / 1000.0, rng)
     return CrackPath(chart=parsed[0][0], c1=c1, c2=c2, widths_m=widths)
 
@@ -120,6 +120,11 @@ def build_crack(spec: CrackSpec, chart: Chart, seed: int) -> Crack:
     branches = [_path(f"{owner} branch {n}", chart, b.points, b.width_mm, spec.tortuosity_mm, rng)
                 for n, b in enumerate(spec.branches, start=1)]
     return Crack(id=spec.id, main=main, branches=branches)
+
+
+def build_mark(spec: MarkSpec, chart: Chart) -> CrackPath:
+    """The band a distractor mark paints: the scene's points run linearly in surface coordinates, as a crack's."""
+    return _path(f"{spec.kind} mark", chart, spec.points, spec.width_mm, None, None)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from geometry.optics import Intrinsics, Pose, camera_rays, project
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from simulator.concrete import Concrete, SurfaceImage
 from simulator.coverage import band_coverage, inside_fraction
-from simulator.cracks import Crack, CrackPath
+from simulator.cracks import Crack, CrackPath, build_mark
 from simulator.noise import Octave
 from simulator.raycast import RayCaster
 
@@ -139,6 +139,8 @@ class Renderer:
         self.caster = RayCaster(vertices, triangles)
         self.concrete = Concrete(surface, self.chart.seam_m, stain_area)
         self.paths = [_PreparedPath(crack.id, path, self.chart) for crack in cracks for path in crack.paths]
+        self.marks = [(_PreparedPath(f"mark {n}", build_mark(mark, self.chart), self.chart), mark.albedo_factor)
+                      for n, mark in enumerate(surface.marks)]
         self.crack_ids = [crack.id for crack in cracks]
         rng = np.random.default_rng([surface.seed, 0x5A11])
         sun_azimuth = math.radians(surface.sun_azimuth_deg if surface.sun_azimuth_deg is not None
@@ -219,14 +221,14 @@ class Renderer:
                            normal=n.reshape(3, *shape))
         return img, d.reshape(3, *shape)
 
-    def crack_coverage(self, intr: Intrinsics, pose: Pose, img: SurfaceImage) -> tuple[np.ndarray, dict[str, int]]:
-        """Crack coverage (H, W) of a view (largest over paths) and the mask pixel count per crack."""
-        coverage = np.zeros(img.hit.shape, np.float32)
-        counts = dict.fromkeys(self.crack_ids, 0)
+    def _coverages(self, intr: Intrinsics, pose: Pose, img: SurfaceImage,
+                   paths: list[_PreparedPath]) -> list[tuple[_PreparedPath, np.ndarray, np.ndarray]]:
+        """Per path that the view sees: the pixels near it (H, W) bool and its coverage of them."""
         if not img.hit.any():
-            return coverage, counts
+            return []
         min_footprint = float(img.footprint[img.hit].min())
-        for prepared in self.paths:
+        out = []
+        for prepared in paths:
             # Pixels farther than the widest point plus two footprints see none of this path.
             radius_px = prepared.max_width_m * (0.5 + EDGE_SOFTNESS) / max(min_footprint, 1e-9) + 3.0
             near = _band_pixels(intr, pose, prepared.points_enu, radius_px) & (img.chart == prepared.path.chart)
@@ -236,15 +238,30 @@ class Renderer:
                                     img.scale[:, near].T.astype(np.float64),
                                     np.moveaxis(img.jacobian[:, :, near], -1, 0).astype(np.float64),
                                     self.chart.c1_period).astype(np.float32)
+            out.append((prepared, near, values))
+        return out
+
+    def crack_coverage(self, intr: Intrinsics, pose: Pose, img: SurfaceImage) -> tuple[np.ndarray, dict[str, int]]:
+        """Crack coverage (H, W) of a view (largest over paths) and the mask pixel count per crack."""
+        coverage = np.zeros(img.hit.shape, np.float32)
+        counts = dict.fromkeys(self.crack_ids, 0)
+        for prepared, near, values in self._coverages(intr, pose, img, self.paths):
             coverage[near] = np.maximum(coverage[near], values)
             counts[prepared.crack_id] += int(np.count_nonzero(values >= MASK_COVERAGE))
         return coverage, counts
+
+    def _apply_marks(self, intr: Intrinsics, pose: Pose, img: SurfaceImage, albedo: np.ndarray) -> None:
+        """Multiply the albedo under each mark by its factor, in proportion to the mark's coverage."""
+        factors = dict(self.marks)
+        for prepared, near, values in self._coverages(intr, pose, img, list(factors)):
+            albedo[near] *= 1.0 + np.float32(factors[prepared] - 1.0) * values
 
     def _render_at(self, intr: Intrinsics, pose: Pose, offset: tuple[float, float],
                    pixel_scale: float) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
         img, dirs = self.surface_image(intr, pose, offset, pixel_scale)
         coverage, counts = self.crack_coverage(intr, pose, img)
         albedo = self.concrete.albedo(img)
+        self._apply_marks(intr, pose, img, albedo)
         sun = np.maximum(np.einsum("i,ihw->hw", self.sun.astype(np.float32), img.normal), 0.0)
         gradient = 1.0 + 0.15 * self.sky_gradient.sample(img.du, img.dv, img.origin)
         irradiance = AMBIENT * gradient + SUN * sun

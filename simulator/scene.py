@@ -25,36 +25,51 @@ STRUCTURE_TOLERANCE = 1e-6
 """Numbers of the scene's and the plan's structure may differ by this (metres, degrees)."""
 
 
-def _crack_problem(crack: CrackSpec, chart: Chart) -> tuple[int | None, str] | None:
-    """(index of the offending main-path point or None, reason) for a crack that does not fit the structure."""
-    paths = [(crack.points, ""), *((b.points, f" branch {n}") for n, b in enumerate(crack.branches, start=1))]
-    for points, label in paths:
+def _paths_problem(paths: list[tuple[list[list[float | str]], str]], chart: Chart) -> tuple[int | None, str] | None:
+    """(index of the offending point of the first path or None, reason) for paths that do not fit the structure."""
+    for number, (points, label) in enumerate(paths):
         faces = set()
         for index, point in enumerate(points):
             try:
                 chart_id, c1, c2 = chart.parse(point)
             except ValueError as err:
-                return (index if not label else None), f"point {index + 1}{label}: {err}"
+                return (index if number == 0 else None), f"point {index + 1}{label}: {err}"
             problem = chart.problem(chart_id, c1, c2)
             if problem:
-                return (index if not label else None), f"point {index + 1}{label} {point}: {problem}"
+                return (index if number == 0 else None), f"point {index + 1}{label} {point}: {problem}"
             faces.add(chart_id)
         if len(faces) > 1:
             return None, f"points{label} lie on different faces; a crack runs on one face"
     return None
 
 
+def _crack_problem(crack: CrackSpec, chart: Chart) -> tuple[int | None, str] | None:
+    """(index of the offending main-path point or None, reason) for a crack that does not fit the structure."""
+    return _paths_problem([(crack.points, ""), *((b.points, f" branch {n}") for n, b in
+                                                  enumerate(crack.branches, start=1))], chart)
+
+
+def _where(path: Path, lines: dict[tuple[Any, ...], int], key: tuple[Any, ...], parent: tuple[Any, ...]) -> str:
+    line = lines.get(key) or lines.get(parent)
+    return f"{path}:{line}" if line else str(path)
+
+
 def check_cracks(spec: InspectionSpec, chart: Chart, path: Path, lines: dict[tuple[Any, ...], int]) -> None:
-    """Raise a one-line :class:`UserError` for the first crack that does not fit the structure."""
+    """Raise a one-line :class:`UserError` for the first crack or mark that does not fit the structure."""
     for number, crack in enumerate(spec.cracks):
         found = _crack_problem(crack, chart)
         if found is None:
             continue
         point, reason = found
         key = ("cracks", number, "points", point) if point is not None else ("cracks", number)
-        line = lines.get(key) or lines.get(("cracks", number))
-        where = f"{path}:{line}" if line else str(path)
-        raise UserError(f"{where}: cracks.{number}: crack {crack.id}: {reason}")
+        raise UserError(f"{_where(path, lines, key, ('cracks', number))}: cracks.{number}: crack {crack.id}: {reason}")
+    for number, mark in enumerate(spec.surface.marks):
+        found = _paths_problem([(mark.points, "")], chart)
+        if found is not None:
+            point, reason = found
+            parent = ("surface", "marks", number)
+            key = (*parent, "points", point) if point is not None else parent
+            raise UserError(f"{_where(path, lines, key, parent)}: surface.marks.{number}: {mark.kind} mark: {reason}")
     seen: set[str] = set()
     for crack in spec.cracks:
         if crack.id in seen:

@@ -81,10 +81,15 @@ def crack_truth(chart: Chart, crack: Crack, images: list[str], gsd_mm: float) ->
 
 
 def ground_truth(chart: Chart, cracks: list[Crack], images: dict[str, list[str]], origin: dict[str, float] | None,
-                 gsd_mm: float) -> dict:
-    """The ``ground_truth.json`` document; ``images`` lists per crack id the images that show it."""
+                 gsd_mm: float, marks: list[tuple[str, CrackPath]] = ()) -> dict:
+    """The ``ground_truth.json`` document; ``images`` lists per crack id the images that show it.
+
+    ``marks`` (kind, path): the distractors painted on the surface, listed under ``distractors``
+    so that an evaluation can tell a false crack on a distractor from one on plain concrete.
+    """
     document = {"schema": CRACKS_SCHEMA, "frame": "ENU", "gsd_mm": round(gsd_mm, 5),
-                "cracks": [crack_truth(chart, crack, images.get(crack.id, []), gsd_mm) for crack in cracks]}
+                "cracks": [crack_truth(chart, crack, images.get(crack.id, []), gsd_mm) for crack in cracks],
+                "distractors": [{"kind": kind, **_path_json(chart, path)} for kind, path in marks]}
     if origin is not None:
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     return document

@@ -99,3 +99,25 @@ def test_cli_writes_a_conforming_evaluation(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "cli", "evaluate", str(tmp_path / "none.json"), "--truth",
                           str(truth)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "none.json: cannot read cracks" in bad.stderr
+
+
+def test_found_fraction_is_the_share_of_the_true_length_near_a_detection():
+    points = helix(8, 13, 1.0, 1.9)
+    # The first 30 of 59 segments found, and a long false line elsewhere that must not make up for the rest.
+    found = doc(crack("part", points[:31], 0.8), crack("C", helix(45, 55, 1.1, 1.6), 1.5))
+    rows = {row["truth_id"]: row for row in evaluate(found, TRUTH)["cracks"]}
+    assert rows["A"]["found_fraction"] == pytest.approx(30 / 59, abs=0.03)
+    assert rows["C"]["found_fraction"] == pytest.approx(1.0)
+    missing = {row["truth_id"]: row for row in evaluate(doc(), TRUTH)["cracks"]}
+    assert missing["A"]["found_fraction"] == 0.0
+
+
+def test_a_false_crack_on_a_distractor_is_named_as_such():
+    truth = TRUTH | {"distractors": [{"kind": "cable", "polyline_m": helix(80, 80.1, 0.5, 2.5, count=2).tolist(),
+                                      "widths_mm": [20.0, 20.0]}]}
+    on_cable = crack("cable?", helix(80.2, 80.2, 1.0, 1.5), 2.0)  # 6 mm off the cable's axis, within its band
+    elsewhere = crack("ghost", helix(120, 125, 2.0, 2.0), 0.4)
+    result = evaluate(doc(*TRUTH["cracks"], on_cable, elsewhere), truth)
+    assert sorted(result["false_positives"]) == ["cable?", "ghost"]
+    assert result["false_positives_on_distractors"] == ["cable?"]
+    assert evaluate(doc(*TRUTH["cracks"], on_cable), TRUTH)["false_positives_on_distractors"] == []

@@ -44,16 +44,20 @@ def _timed(label: str, step: Callable[[], Any], timings: dict[str, float]) -> An
     return result
 
 
+def simulated_job_document(spec: InspectionSpec, name: str, images: str, flight_log: str) -> dict[str, Any]:
+    """The job YAML's content for a simulated flight: the scene's structure and camera, its images and log."""
+    return {"name": name, "structure": spec.structure.model_dump(mode="json", exclude_none=True),
+            # The mission's calibrated camera, as an engineer names the drone's: without it the focal length is
+            # refined from the images, and a flat face cannot fix it (on the pier it came out 7x too long).
+            "camera": spec.camera.model_dump(mode="json", exclude_none=True),
+            "inputs": {"images": images, "flight_log": flight_log},
+            "report": {"site": f"towerscan {name} (simulated)", "inspector": "towerscan demo"}}
+
+
 def demo_job(spec: InspectionSpec, workspace: Path) -> JobSpec:
-    """The job that processes the simulated flight: the scene's structure and camera, its images and log."""
-    return JobSpec.model_validate(
-        {"name": "demo", "structure": spec.structure.model_dump(mode="json", exclude_none=True),
-         # The mission's calibrated camera, as an engineer names the drone's: without it the focal length is
-         # refined from the images, and a flat face cannot fix it (on the pier it came out 7x too long).
-         "camera": spec.camera.model_dump(mode="json", exclude_none=True),
-         "inputs": {"images": "data/images", "flight_log": "data/flight_log.csv"},
-         "report": {"site": "towerscan demo (simulated)", "inspector": "towerscan demo"}},
-        context={"base_dir": workspace})
+    """The job that processes the simulated flight in ``workspace/data``."""
+    return JobSpec.model_validate(simulated_job_document(spec, "demo", "data/images", "data/flight_log.csv"),
+                                  context={"base_dir": workspace})
 
 
 def run_demo(workspace: Path, scene: Path | None = None, scale: float = 0.5,
@@ -78,22 +82,27 @@ def run_demo(workspace: Path, scene: Path | None = None, scale: float = 0.5,
     for name, record in manifest["stages"].items():
         timings[name] = float(record.get("duration_s") or 0.0)
     print("demo: time per step: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
-    cracks = ws.cracks_json
-    if cracks.exists():
-        mesh = mesh_file(ws.stage_dir(StageName.MESH))
-        extra = {"mesh_error_mm": mesh_error_mm(mesh, workspace / "data" / "truth" / "structure.ply")}
-        result = evaluate_files(cracks, workspace / "data" / "ground_truth.json", workspace / "evaluation.json",
-                                extra=extra)
+    result = evaluate_workspace(ws, workspace / "data", workspace / "evaluation.json")
+    if result is not None:
         print("demo: accuracy against truth: " + ", ".join(
             f"{key} {_fmt(result[key])}" for key in ("recall", "precision", "duplicates", "duplicates_resolvable",
                                                     "length_rel_err_mean", "width_rel_err_mean",
                                                     "localization_mm_mean")))
-        print(f"demo: mesh error median {extra['mesh_error_mm']['median']:.2f} mm, "
-              f"p95 {extra['mesh_error_mm']['p95']:.2f} mm")
+        print(f"demo: mesh error median {result['mesh_error_mm']['median']:.2f} mm, "
+              f"p95 {result['mesh_error_mm']['p95']:.2f} mm")
     report = ws.stage_dir(StageName.REPORT) / "report.pdf"
     if report.exists():
         print(f"demo: report {report} and model {report.with_name('model.glb')}")
     return timings
+
+
+def evaluate_workspace(ws: Workspace, data_dir: Path, out_path: Path) -> dict[str, Any] | None:
+    """Score a job's cracks and mesh against the simulated flight's truth in ``data_dir``; None without cracks."""
+    if not ws.cracks_json.exists():
+        return None
+    mesh = mesh_file(ws.stage_dir(StageName.MESH))
+    extra = {"mesh_error_mm": mesh_error_mm(mesh, data_dir / "truth" / "structure.ply")}
+    return evaluate_files(ws.cracks_json, data_dir / "ground_truth.json", out_path, extra=extra)
 
 
 def _fmt(value: float | int | None) -> str:

@@ -1,0 +1,192 @@
+"""Random scenes through the whole chain: the benchmark every change is judged by (issue 22).
+
+For each seed: draw the scene (``simulator.random_scene``), plan it, simulate the flight
+at the benchmark's scale, write a job YAML; then run every job through the batch layer
+(``workflows.batch``: one process per job locally, or Ray on a cluster), and score each
+workspace against its truth. The summary gives the median and the worst scene of each
+figure, so one lucky scene cannot carry a change and one bad scene cannot hide.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from core.atomic import write_text_atomic
+from core.errors import StageFailed, UserError
+from core.fanout import fan_out
+from core.workspace import Workspace
+from flightplan.plan_stage import plan_inspection
+from pipeline.chain import run_job_file
+from simulator.random_scene import RandomSceneOptions, write_random_scene
+from simulator.simulate import simulate
+from workflows.batch import JobResult, run_batch
+from workflows.demo import evaluate_workspace, simulated_job_document
+
+log = logging.getLogger(__name__)
+
+SCENE_FIGURES = ("recall", "precision", "duplicates_resolvable", "length_rel_err_mean", "width_rel_err_mean",
+                 "localization_mm_mean", "distractors_reported", "along_joint_found")
+"""Per scene: the evaluation's figures, the false cracks on distractors, the worst share found of a crack
+beside a joint."""
+HIGHER_IS_BETTER = {"recall", "precision", "along_joint_found"}
+ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
+    "no 3-D joint filter": {"projection": {"joint_filter": False}},
+    "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
+    "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
+    "no valley symmetry test": {"segmentation": {"refine": {"min_valley_symmetry": None}}},
+    "no collinear join": {"projection": {"collinear_gap_ratio": 0.0}},
+    "no length-to-width test": {"projection": {"min_length_to_width": 0.0}},
+}
+"""Per heuristic, the job's stage options that turn it off: each row of the ablation table reruns the chain
+from the first stage it touches, on the baseline's reconstruction, and must show the heuristic earns its place."""
+STAGE_ORDER = ("segmentation", "projection")
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """A simulated random scene and the job that processes it."""
+
+    seed: int
+    name: str
+    scene_path: Path
+    data_dir: Path
+    job_path: Path
+    crack_kinds: dict[str, str]
+
+
+def prepare_scene(seed: int, root: Path, options: RandomSceneOptions) -> PreparedScene:
+    """Draw, plan and simulate the scene of ``seed`` under ``root/scenes/seed-N/``; write its job YAML."""
+    name = f"seed-{seed}"
+    folder = Path(root) / "scenes" / name
+    scene = write_random_scene(folder / "scene.yaml", seed, options)
+    plan_inspection(scene.spec, folder / "plan", source=str(folder / "scene.yaml"))
+    simulate(folder / "plan" / "plan.json", folder / "scene.yaml", folder / "data", scale=options.scale)
+    job = simulated_job_document(scene.spec, name, "data/images", "data/flight_log.csv")
+    job_path = write_text_atomic(folder / "job.yaml", yaml.safe_dump(job, sort_keys=False))
+    return PreparedScene(seed, name, folder / "scene.yaml", folder / "data", job_path, scene.crack_kinds)
+
+
+def _prepare(item: tuple[int, Path, RandomSceneOptions]) -> PreparedScene:
+    """:func:`prepare_scene` of one (seed, root, options): a module-level function, for the process pool."""
+    return prepare_scene(*item)
+
+
+def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
+    """The scene's figures from its job's workspace (``None`` where the job wrote no cracks)."""
+    result = evaluate_workspace(Workspace(workspace), prepared.data_dir, Path(workspace) / "evaluation.json")
+    row: dict[str, Any] = {"seed": prepared.seed, "kinds": prepared.crack_kinds}
+    if result is None:
+        return row | dict.fromkeys(SCENE_FIGURES)
+    row |= {key: result[key] for key in SCENE_FIGURES[:6]}
+    row["distractors_reported"] = len(result["false_positives_on_distractors"])
+    beside = [r["found_fraction"] for r in result["cracks"]
+              if prepared.crack_kinds.get(r["truth_id"]) == "along_joint" and r["found_fraction"] is not None]
+    row["along_joint_found"] = min(beside) if beside else None
+    row["false_positives"] = result["false_positives"]
+    row["found_fraction"] = {r["truth_id"]: r["found_fraction"] for r in result["cracks"]}
+    return row
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+    """Median and worst over the scenes of each figure (worst: the lowest recall, the highest error)."""
+    summary: dict[str, dict[str, float | None]] = {}
+    for key in SCENE_FIGURES:
+        values = [row[key] for row in rows if row.get(key) is not None]
+        if not values:
+            summary[key] = {"median": None, "worst": None, "scenes": 0}
+            continue
+        worst = min(values) if key in HIGHER_IS_BETTER else max(values)
+        summary[key] = {"median": float(np.median(values)), "worst": float(worst), "scenes": len(values)}
+    return summary
+
+
+def _merged(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override``'s keys set, nested dictionaries merged key by key."""
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def run_ablation(prepared: list[PreparedScene], batch_dir: Path, name: str, stages: dict[str, Any],
+                 root: Path) -> list[dict[str, Any]]:
+    """Rerun each scene's chain with ``stages`` options from the first stage they touch; score each.
+
+    The baseline workspace is copied with hard links (every stage writes its folder anew, atomically,
+    so the baseline's files are never changed); the stages the options leave alone are up to date by
+    the runner's hashes and are skipped, so an ablation costs segmentation and projection only.
+    """
+    slug = name.replace(" ", "-").replace("/", "-")
+    first = next(stage for stage in STAGE_ORDER if stage in stages)
+    rerun = {"logs", *STAGE_ORDER[STAGE_ORDER.index(first):], "report"}  # written anew, not linked
+    rows = []
+    for scene in prepared:
+        baseline = batch_dir / scene.name
+        if not (baseline / "manifest.json").exists():
+            continue
+        workspace = Path(root) / "ablations" / slug / scene.name
+        if workspace.exists():
+            shutil.rmtree(workspace)
+        shutil.copytree(baseline, workspace, copy_function=os.link,
+                        ignore=lambda folder, names, top=baseline: [n for n in names if Path(folder) == top
+                                                                    and n in rerun])
+        copy = Workspace(workspace)
+        manifest = copy.load_manifest()  # the stages to rerun are not in the copy: neither is their record
+        manifest["stages"] = {k: v for k, v in manifest.get("stages", {}).items() if k not in rerun}
+        copy.save_manifest(manifest)  # atomically, so the baseline's manifest (a hard link) is left as it was
+        job = yaml.safe_load(scene.job_path.read_text())
+        job["stages"] = _merged(job.get("stages") or {}, stages)
+        job_path = write_text_atomic(scene.job_path.with_name(f"job-{slug}.yaml"),
+                                     yaml.safe_dump(job, sort_keys=False))
+        try:
+            run_job_file(job_path, workspace, until="projection")
+        except (UserError, StageFailed) as err:
+            log.warning("ablation %s, scene %s: %s", name, scene.name, err)
+        rows.append(score_scene(scene, workspace))
+    return rows
+
+
+def run_random_benchmark(seeds: list[int], root: Path, options: RandomSceneOptions, max_parallel: int = 1,
+                         executor: str = "local", address: str | None = None,
+                         ablations: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Prepare every seed's scene, run the jobs as one batch in ``root/batch/``, score and summarise them.
+
+    ``ablations`` (name: stage options, default none): rows of the ablation table, each over every scene.
+    """
+    log.info("random scenes: drawing and simulating %d (seeds %s)", len(seeds), ", ".join(map(str, seeds)))
+    prepared = fan_out(_prepare, [(seed, Path(root), options) for seed in seeds], workers=os.cpu_count() or 1,
+                       name="simulate")
+    jobs = [p.job_path for p in prepared]
+    batch_dir = Path(root) / "batch"
+    results: list[JobResult]
+    if executor == "ray":
+        from workflows.ray_executor import run_batch_ray
+
+        results = run_batch_ray(jobs, batch_dir, address=address, max_parallel=max_parallel)
+    else:
+        results = run_batch(jobs, batch_dir, max_parallel=max_parallel)
+    states = {r.job: r for r in results}
+    rows = []
+    for scene in prepared:
+        row = score_scene(scene, batch_dir / scene.name)
+        row["state"] = states[scene.name].state
+        row["timings_s"] = states[scene.name].timings_s
+        rows.append(row)
+    document = {"benchmark": "random_scenes", "scale": options.scale, "seeds": seeds,
+                "options": options.model_dump(mode="json"), "scenes": rows, "summary": summarise(rows),
+                "ablations": {}}
+    for name, stages in (ablations or {}).items():
+        log.info("ablation: %s", name)
+        ablated = run_ablation(prepared, batch_dir, name, stages, root)
+        document["ablations"][name] = {"stages": stages, "scenes": ablated, "summary": summarise(ablated)}
+    write_text_atomic(Path(root) / "random_scenes.json", json.dumps(document, indent=2) + "\n")
+    return document
