@@ -161,6 +161,15 @@ def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm
     widths = np.concatenate([d.widths_mm for d in mine])
     distance, true_width = nearest_on_polylines(points, main)
     row["detected_length_mm"] = float(sum(d.crack["length_mm"] for d in mine))
+    # The crack's own figures, as a report gives them: the widest of its detections, the length-weighted mean.
+    detected_max = max(float(d.crack["max_width_mm"]) for d in mine)
+    lengths = np.array([float(d.crack["length_mm"]) for d in mine])
+    detected_mean = float(np.average([float(d.crack["mean_width_mm"]) for d in mine],
+                                     weights=lengths if lengths.sum() > 0 else None))
+    row["detected_max_width_mm"] = detected_max
+    row["max_width_rel_err"] = (detected_max - crack["max_width_mm"]) / crack["max_width_mm"]
+    if crack.get("mean_width_mm"):
+        row["mean_width_rel_err"] = (detected_mean - crack["mean_width_mm"]) / crack["mean_width_mm"]
     row["localization_mm"] = float(np.mean(distance)) * 1000.0
     if resolved_mm > 0:
         # Compare like with like: the detected length where the true crack is at least 1 GSD wide.

@@ -4,6 +4,10 @@ Length is measured along the 3D polylines (main path and branches); width statis
 are weighted by length like the simulator's truth (mean = integral of w ds / L; median
 and p95 of w sampled every 0.1 mm), but computed here independently of it, so that an
 error in either shows up in the evaluation instead of cancelling out.
+
+The maximum width is the widest stretch of crack at least ``MAX_WIDTH_RUN_GSD`` long,
+by that stretch's median (issue 19): one sample at a junction, a branch point, a stain
+or a spall, or one bad profile, does not set the class a structure is rated by.
 """
 
 from __future__ import annotations
@@ -18,6 +22,11 @@ from geometry.structures import box_face_index
 from projection.merge import MergedCrack, arc_length_m
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
+MAX_WIDTH_RUN_GSD = 10.0
+"""Shortest run of crack (in GSD) whose median width may be the crack's maximum: ten pixels of crack are
+ten independent profiles in every image, so a single outlier moves the median by at most one rank."""
+SAMPLE_STEP_MM = 0.1
+"""Spacing of the width samples along a path (the truth's too)."""
 ORIENTATION_TOLERANCE_DEG = 30.0
 """Within this of the vertical (horizontal) surface direction a crack is vertical (horizontal)."""
 
@@ -47,6 +56,24 @@ def location(structure: StructureSpec | None, point: np.ndarray) -> dict[str, fl
     return chart.location(face, float(hits.c1[0]), float(hits.c2[0]))
 
 
+def sustained_max(samples: list[np.ndarray], run_mm: float) -> float:
+    """The largest median width over any ``run_mm`` of a path (samples every ``SAMPLE_STEP_MM``), over all paths.
+
+    A path shorter than the run gives its own median.
+    """
+    best = 0.0
+    window = max(1, int(round(run_mm / SAMPLE_STEP_MM)))
+    for widths in samples:
+        if len(widths) == 0:
+            continue
+        if len(widths) <= window:
+            best = max(best, float(np.median(widths)))
+            continue
+        runs = np.lib.stride_tricks.sliding_window_view(widths, window)[:: max(1, window // 10)]
+        best = max(best, float(np.median(runs, axis=1).max()))
+    return best
+
+
 def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | None, gsd_mm: float,
                  seen_in: list[str]) -> dict:
     """One entry of ``cracks.json``."""
@@ -62,12 +89,12 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
             bridged_mm += float(np.diff(s)[~seen].sum())
         lengths.append(s[-1])
         areas.append(float(np.sum((np.diff(s) * (widths[1:] + widths[:-1]) / 2.0)[seen])))
-        at = np.arange(0.05, s[-1], 0.1)
+        at = np.arange(SAMPLE_STEP_MM / 2.0, s[-1], SAMPLE_STEP_MM)
         on_seen = seen[np.clip(np.searchsorted(s, at) - 1, 0, max(len(seen) - 1, 0))] if len(seen) else at > 0
-        sampled.append(np.interp(at[on_seen], s, widths) if s[-1] > 0.1 else widths)
+        sampled.append(np.interp(at[on_seen], s, widths) if s[-1] > SAMPLE_STEP_MM else widths)
     length, area = float(sum(lengths)), float(sum(areas))
     samples = np.concatenate(sampled)
-    max_width = float(max(w.max() for _, w in paths))
+    max_width = sustained_max(sampled, MAX_WIDTH_RUN_GSD * gsd_mm)
     s_main = arc_length_m(crack.main) * 1000.0
     middle = crack.main[int(np.searchsorted(s_main, s_main[-1] / 2.0))] if len(crack.main) else crack.main[0]
     # Width uncertainty: the spread of the per-image widths about the polyline's, and a quarter

@@ -14,6 +14,19 @@ sensor model encodes with 1/2.2); decoding first removed the bias (median error 
 2–10 px cracks 0.49 px → 0.13 px, measured on true masks). Width = distance between the
 two edge points (seed 000: distance of the two edge points belonging to a skeleton point).
 
+A crack narrower than the blur (the optics' and the demosaicing's point spread) never
+reaches its interior's darkness, and its half-contrast crossings measure the blur, not
+the crack (issue 19: a 0.3 mm hairline came out 12.6 mm at its "max"). It still removes
+a measurable amount of light: in linear intensity, the integral of the deficit across
+the profile, ∫(I_s − I(s)) ds, is the crack's width times the depth of its interior,
+I_s·(1 − ρ), whatever the blur (the blur moves light, it does not remove it). So each
+profile chooses (``method``): where it reaches ``resolved_depth`` of the interior's
+depth the crack is resolved and the edges are its width (``edge``); elsewhere the width
+is the deficit integral over the interior's depth (``integral``), centred on the
+deficit's centroid. The interior ratio ρ (crack interior over surface) is measured per
+image on the profiles of cracks wide enough to show a plateau; with too few such
+profiles the prior ``interior_ratio`` is used.
+
 All coordinates returned are COLMAP pixel coordinates: the centre of pixel (col, row)
 is (col + 0.5, row + 0.5).
 """
@@ -22,10 +35,11 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 from scipy.ndimage import map_coordinates
 
 from segmentation.skeleton import Segment
@@ -48,6 +62,27 @@ class WidthConfig(BaseModel):
     """Keep one pair per this many skeleton points."""
     decode_gamma: float = 2.2
     """Exponent that turns the image's stored gray (0–1) into linear intensity (1.0: already linear)."""
+    method: Literal["auto", "edge"] = "auto"
+    """``auto``: per profile, the edges where it is resolved and the integral elsewhere; ``edge``: the edges
+    (or the mask's boundary) everywhere, the measurement before issue 19, kept to compare against."""
+    interior_ratio: float = Field(0.15, ge=0.0, lt=1.0)
+    """Prior of a crack interior's linear intensity over the surface's, where an image has no plateau to
+    measure it on. A crack is a slot whose walls take light only through its opening; at the depth-to-width
+    ratios of structural cracks (above 5) the bottom gets a few percent of the surface's irradiance and the
+    walls' interreflections add about as much again: 0.1-0.2 for concrete; 0.15 splits the range, an error
+    of at most 6 % in the integral width at either end."""
+    resolved_depth: float = Field(0.9, gt=0.0, le=1.0)
+    """A profile whose darkest point reaches this fraction of the interior's depth is resolved (edge method).
+    For a Gaussian blur of sigma σ a crack reaches 0.9 of the depth at a width of 3.3 σ: below that its
+    half-contrast crossings are set by the blur."""
+    plateau_min_px: float = Field(5.0, gt=0.0)
+    """Edge-to-edge width from which a profile's core is taken as the interior (its plateau): at most 1.5 px
+    of blur sigma keeps the core's middle half within 1 % of the interior."""
+    plateau_min_profiles: int = Field(20, ge=1)
+    """Plateau profiles an image needs before its measured interior ratio replaces the prior."""
+    integral_margin_px: float = Field(3.0, gt=0.0)
+    """The deficit is integrated this far beyond the mask's run on each side (the blur's tails: 3 σ at 1 px),
+    against the surface level beyond that."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +94,8 @@ class WidthPair:
     width_px: float
     from_profile: bool
     """True when the edges came from the gray profile (sub-pixel), False for the mask fallback."""
+    method: str = "edge"
+    """``edge`` (half-contrast crossings, or the mask's boundary) or ``integral`` (the light the crack removes)."""
 
     def to_json(self) -> dict:
         """The ``pairs`` item of ``features.json``."""
@@ -68,6 +105,7 @@ class WidthPair:
             "edge_px": [[round(v, r) for v in p] for p in self.edge_px],
             "width_px": round(self.width_px, r),
             "subpixel": self.from_profile,
+            "method": self.method,
         }
 
 
@@ -117,8 +155,22 @@ def _profiles(gray: np.ndarray, mask: np.ndarray, r: np.ndarray, c: np.ndarray, 
     return prof, inside
 
 
+@dataclass(frozen=True)
+class _Edges:
+    """Per profile of a segment: the mask's run (sample indices), the two edge offsets (px), whether they came
+    from the profile, the surface's darkness and the darkest point's contrast above it."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    e_lo: np.ndarray
+    e_hi: np.ndarray
+    ok: np.ndarray
+    background: np.ndarray
+    contrast: np.ndarray
+
+
 def _half_contrast_edges(prof: np.ndarray, inside: np.ndarray, s: np.ndarray, step: float,
-                         min_contrast: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         min_contrast: float) -> _Edges:
     """Per profile, the offsets of the two edges and whether they came from the profile (else the mask).
 
     The run of mask samples around the centre, the surface level (median of the samples beyond that run
@@ -151,13 +203,55 @@ def _half_contrast_edges(prof: np.ndarray, inside: np.ndarray, s: np.ndarray, st
     # Fallback: the mask boundary, half a step beyond the last inside sample.
     e_lo = np.where(ok, s[0] + a_pos * step, s[lo] - step / 2)
     e_hi = np.where(ok, s[0] + b_pos * step, s[hi] + step / 2)
-    return e_lo, e_hi, ok
+    return _Edges(lo, hi, e_lo, e_hi, ok, background, contrast)
 
 
-def measure_segment(
-    gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, segment: Segment, config: WidthConfig
-) -> list[WidthPair]:
-    """Width pairs along one skeleton segment, all its profiles sampled at once.
+def _deficits(prof: np.ndarray, edges: _Edges, step: float, margin_px: float) -> tuple[np.ndarray, ...]:
+    """Per profile: the light the crack removes (px × linear intensity), its centroid (sample index) and the
+    surface's linear intensity, measured beyond the mask's run plus ``margin_px`` (NaN where nothing is)."""
+    n, n_s = prof.shape
+    j = np.arange(n_s)[None, :]
+    margin = int(round(margin_px / step))
+    window = (j >= (edges.lo - margin)[:, None]) & (j <= (edges.hi + margin)[:, None])
+    with warnings.catch_warnings():  # a profile with nothing beyond the window has no surface level: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        surface_dark = np.nanmedian(np.where(~window, prof, np.nan), axis=1)
+    excess = np.where(window, prof - surface_dark[:, None], 0.0)
+    deficit = excess.sum(axis=1) * step
+    weights = np.clip(excess, 0.0, None)
+    total = weights.sum(axis=1)
+    # Nothing removed: centre on the skeleton point (the profile's middle sample).
+    centroid = np.where(total > 0, (weights * j).sum(axis=1) / np.maximum(total, 1e-12), n_s // 2)
+    return deficit, centroid, 1.0 - surface_dark
+
+
+def interior_ratio(prof: np.ndarray, edges: _Edges, s: np.ndarray, config: WidthConfig) -> np.ndarray:
+    """Interior over surface intensity on each plateau profile (edges from the profile, at least
+    ``plateau_min_px`` apart): the mean of the middle half between the edges over the surface level."""
+    plateau = edges.ok & (edges.e_hi - edges.e_lo >= config.plateau_min_px)
+    if not plateau.any():
+        return np.empty(0)
+    quarter = (edges.e_hi - edges.e_lo)[plateau, None] / 4.0
+    core = (s[None, :] >= edges.e_lo[plateau, None] + quarter) & (s[None, :] <= edges.e_hi[plateau, None] - quarter)
+    interior = 1.0 - (prof[plateau] * core).sum(axis=1) / np.maximum(core.sum(axis=1), 1)
+    return interior / np.maximum(1.0 - edges.background[plateau], 1e-6)
+
+
+@dataclass(frozen=True)
+class _SegmentProfiles:
+    """One segment's profiles, sampled and edged: what the per-image interior ratio and the widths need."""
+
+    r: np.ndarray
+    c: np.ndarray
+    normal: np.ndarray
+    s: np.ndarray
+    prof: np.ndarray
+    edges: _Edges
+
+
+def _segment_profiles(gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, segment: Segment,
+                      config: WidthConfig) -> _SegmentProfiles | None:
+    """The profiles across one skeleton segment, all sampled at once (None: no point to measure).
 
     Points closer to a free end than the local half-width are skipped: there the
     skeleton runs into the crack tip's cusp (seed 000's "end trimming") and the normal
@@ -170,27 +264,53 @@ def measure_segment(
     idx = np.arange(skip if segment.start_is_end else 0, len(px) - (skip if segment.stop_is_end else 0))
     idx = idx[:: config.pair_every]
     if len(idx) == 0:
-        return []
+        return None
     r, c = px[idx, 0].astype(float), px[idx, 1].astype(float)
     normal = np.stack([-tang[idx, 1], tang[idx, 0]], axis=1)  # (drow, dcol) ⟂ tangent
     step = config.step_px
-    reach = min(config.max_half_width_px, 3.0 * max(float(dist[idx].max()), 1.0) + 3.0)
+    reach = min(config.max_half_width_px, 3.0 * max(float(dist[idx].max()), 1.0) + 3.0 + config.integral_margin_px)
     s = np.arange(-reach, reach + step / 2, step)
     prof, inside = _profiles(gray, mask, r, c, normal, s)
-    e_lo, e_hi, ok = _half_contrast_edges(prof, inside, s, step, config.min_contrast)
+    return _SegmentProfiles(r, c, normal, s, prof, _half_contrast_edges(prof, inside, s, step, config.min_contrast))
+
+
+def _segment_pairs(profiles: _SegmentProfiles, ratio: float, config: WidthConfig) -> list[WidthPair]:
+    """Width pairs of one segment: the edge method where the profile is resolved, the integral elsewhere."""
+    edges, s, step = profiles.edges, profiles.s, config.step_px
+    deficit, centroid, surface = _deficits(profiles.prof, edges, step, config.integral_margin_px)
+    depth = surface * (1.0 - ratio)  # the interior's darkness below the surface, linear
+    resolved = edges.ok & (edges.contrast >= config.resolved_depth * depth)
+    integral = ~resolved & np.isfinite(deficit) & (depth > 0) & (config.method == "auto")
+    width = np.where(integral, np.clip(deficit, 0.0, None) / np.maximum(depth, 1e-6), edges.e_hi - edges.e_lo)
+    centre = s[0] + centroid * step
+    e_lo = np.where(integral, centre - width / 2.0, edges.e_lo)
+    e_hi = np.where(integral, centre + width / 2.0, edges.e_hi)
     pairs = []
-    for k in range(len(idx)):
-        u, v = c[k] + 0.5, r[k] + 0.5
-        e0 = (u + e_lo[k] * normal[k, 1], v + e_lo[k] * normal[k, 0])
-        e1 = (u + e_hi[k] * normal[k, 1], v + e_hi[k] * normal[k, 0])
-        pairs.append(WidthPair((u, v), (e0, e1), float(e_hi[k] - e_lo[k]), bool(ok[k])))
+    for k in range(len(profiles.r)):
+        u, v = profiles.c[k] + 0.5, profiles.r[k] + 0.5
+        normal = profiles.normal[k]
+        e0 = (u + e_lo[k] * normal[1], v + e_lo[k] * normal[0])
+        e1 = (u + e_hi[k] * normal[1], v + e_hi[k] * normal[0])
+        pairs.append(WidthPair((u, v), (e0, e1), float(width[k]), bool(edges.ok[k] or integral[k]),
+                               "integral" if integral[k] else "edge"))
     return pairs
 
 
 def width_pairs(
     gray: np.ndarray, mask: np.ndarray, segments: list[Segment], config: WidthConfig
 ) -> list[list[WidthPair]]:
-    """Pairs for every segment (same order as ``segments``)."""
+    """Pairs for every segment (same order as ``segments``); the interior ratio is measured over the image."""
     distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     linear = np.clip(gray.astype(np.float64, copy=False), 0.0, 1.0) ** config.decode_gamma
-    return [measure_segment(linear, mask, distance, seg, config) for seg in segments]
+    profiles = [_segment_profiles(linear, mask, distance, seg, config) for seg in segments]
+    ratio = image_interior_ratio([p for p in profiles if p is not None], config)
+    return [_segment_pairs(p, ratio, config) if p is not None else [] for p in profiles]
+
+
+def image_interior_ratio(profiles: list[_SegmentProfiles], config: WidthConfig) -> float:
+    """The median interior ratio over an image's plateau profiles, or the prior with too few of them."""
+    ratios = np.concatenate([interior_ratio(p.prof, p.edges, p.s, config) for p in profiles] or [np.empty(0)])
+    ratios = ratios[np.isfinite(ratios)]
+    if len(ratios) < config.plateau_min_profiles:
+        return config.interior_ratio
+    return float(np.clip(np.median(ratios), 0.0, 0.95))

@@ -121,3 +121,11 @@ def test_a_false_crack_on_a_distractor_is_named_as_such():
     assert sorted(result["false_positives"]) == ["cable?", "ghost"]
     assert result["false_positives_on_distractors"] == ["cable?"]
     assert evaluate(doc(*TRUTH["cracks"], on_cable), TRUTH)["false_positives_on_distractors"] == []
+
+
+def test_width_errors_compare_each_crack_as_the_report_gives_it():
+    wider = doc(crack("A", helix(8, 13, 1.0, 1.9), 1.6), crack("C", helix(45, 55, 1.1, 1.6), 1.5))
+    rows = {row["truth_id"]: row for row in evaluate(wider, TRUTH)["cracks"]}
+    assert rows["A"]["max_width_rel_err"] == pytest.approx(1.0)
+    assert rows["A"]["mean_width_rel_err"] == pytest.approx(1.0)
+    assert rows["C"]["max_width_rel_err"] == pytest.approx(0.0) and rows["C"]["detected_max_width_mm"] == 1.5

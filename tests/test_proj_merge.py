@@ -176,3 +176,20 @@ def test_placed_points_answer_as_one_tree_over_all_of_them():
         every.append(batch)
     assert len(placed) == sum(len(b) for b in every)
     assert placed.tree_count <= int(np.log2(len(placed))) + 1
+
+
+def test_the_maximum_width_is_the_widest_sustained_stretch_not_one_spike():
+    # 300 mm of 0.5 mm crack, nodes every 1.5 mm, one node of 10 mm (a junction's blob, a bad profile).
+    heights = np.arange(0.0, 0.3, 0.0015)
+    main = np.stack([np.zeros_like(heights), np.full_like(heights, 1.75), heights], axis=1)
+    widths = np.full(len(heights), 0.5)
+    widths[100] = 10.0
+    record = crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 1.0, [])
+    assert record["max_width_mm"] == pytest.approx(0.5)
+    # A 30 mm stretch (30 GSD) at 1.2 mm is sustained: it is the maximum.
+    widths[150:170] = 1.2
+    record = crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 1.0, [])
+    assert record["max_width_mm"] == pytest.approx(1.2)
+    # At a GSD of 3 mm the run is 30 mm: the same stretch only just holds its median.
+    assert crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 3.0, [])[
+        "max_width_mm"] == pytest.approx(1.2, rel=0.01)

@@ -37,3 +37,9 @@ def test_an_ablation_reruns_projection_on_the_baseline_and_leaves_the_baseline_a
     assert ablated["stages"]["projection"]["input_hash"] != original["stages"]["projection"]["input_hash"]
     assert "report" not in ablated["stages"] and original["stages"]["report"]["state"] == "done"
     assert len(rows) == 1 and rows[0]["recall"] is not None and rows[0]["seed"] == 0
+    # The code as it is, from segmentation on: segmentation runs again, the reconstruction does not.
+    rerun = run_ablation([scene], batch, "this code", {}, tmp_path, rerun_from="segmentation")
+    again = json.loads((tmp_path / "ablations" / "this-code" / "tiny" / "manifest.json").read_text())
+    assert again["stages"]["sfm"]["finished"] == original["stages"]["sfm"]["finished"]
+    assert again["stages"]["segmentation"]["finished"] != original["stages"]["segmentation"]["finished"]
+    assert rerun[0]["recall"] == pytest.approx(rows[0]["recall"])

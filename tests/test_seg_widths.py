@@ -8,7 +8,7 @@ import pytest
 from skimage.filters import threshold_otsu
 
 from segmentation.skeleton import prune_spurs, skeleton_segments, thin, trace, trim_border
-from segmentation.widths import WidthConfig, tangents, width_pairs
+from segmentation.widths import WidthConfig, _segment_profiles, image_interior_ratio, tangents, width_pairs
 
 SUPERSAMPLE = 8
 
@@ -124,13 +124,15 @@ def test_border_trimming():
     assert out.sum() == 20 * 20 and out[20:40, 20:40].all()
 
 
-def test_flat_gray_falls_back_to_the_mask_boundary():
+def test_a_mask_over_flat_gray_measures_no_width():
+    # The image removes no light where the mask says "crack": the photometric width is nil, not the mask's 5 px.
     mask = np.zeros((80, 60), bool)
-    mask[:, 28:33] = True  # 5 px wide, nothing to see in the gray image
+    mask[:, 28:33] = True
     segments = skeleton_segments(mask, border_px=20)
     pairs = [p for ps in width_pairs(np.full(mask.shape, 0.5), mask, segments, WidthConfig()) for p in ps]
-    assert pairs and not any(p.from_profile for p in pairs)
-    assert np.median([p.width_px for p in pairs]) == pytest.approx(5.0, abs=0.2)
+    assert pairs and all(p.method == "integral" for p in pairs)
+    assert max(p.width_px for p in pairs) == pytest.approx(0.0, abs=1e-9)
+    assert all(abs(p.edge_px[0][0] - p.skeleton_px[0]) < 1e-9 for p in pairs)  # centred on the skeleton
 
 
 def test_tangents_follow_the_path():
@@ -153,3 +155,73 @@ def test_thinning_component_by_component_is_the_whole_masks_thinning():
         mask[0, :] |= rng.integers(0, 2, 300).astype(np.uint8)
         whole = cv2.ximgproc.thinning(mask * 255, thinningType=cv2.ximgproc.THINNING_ZHANGSUEN) > 0
         assert (thin(mask.astype(bool)) == whole).all()
+
+
+def two_cracks(width_px: float, blur_sigma_px: float, seed: int, wide_px: float = 8.0,
+               shape=(200, 240)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gray image with a thin crack of ``width_px`` (rows 60-ish) and a wide one of ``wide_px`` (rows 140-ish),
+    interior 0.1 on a 0.5 surface (ratio 0.2), blurred, noisy, gamma-encoded; and masks of each, 5 px wider
+    than the crack (as a grid CNN and its refinement mark a hairline)."""
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    x = np.linspace(20, w - 20, 100)
+    lines = [np.stack([x, 60 + 8 * np.sin(x / 30)], 1), np.stack([x, 140 + 0.1 * (x - w / 2)], 1)]
+    big = np.zeros((h * SUPERSAMPLE, w * SUPERSAMPLE), np.float32)
+    masks = []
+    for line, width in zip(lines, (width_px, wide_px), strict=True):
+        # A band of exactly ``width`` px, area-averaged below: fillPoly also fills the pixels its outline
+        # passes through, one supersample (1/8 px) in all, so the outline runs that much inside.
+        tangent = np.gradient(line, axis=0)
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.linalg.norm(tangent, axis=1)[:, None]
+        half = (width - 1.0 / SUPERSAMPLE) / 2
+        outline = np.concatenate([line + normal * half, (line - normal * half)[::-1]])
+        cv2.fillPoly(big, [np.round(outline * SUPERSAMPLE).astype(np.int32)], 1.0)
+        mask = np.zeros((h, w), np.uint8)
+        cv2.polylines(mask, [np.round(line).astype(np.int32)], False, 1, thickness=int(np.ceil(width)) + 5)
+        masks.append(mask.astype(bool))
+    coverage = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+    linear = cv2.GaussianBlur(0.5 - 0.4 * coverage, (0, 0), blur_sigma_px)
+    linear = np.clip(linear + rng.normal(0, 0.005, (h, w)), 0, 1)
+    return (linear ** (1 / 2.2)).astype(np.float32), masks[0], masks[1]
+
+
+@pytest.mark.parametrize("width", [0.2, 0.3, 0.5, 0.8, 1.0, 1.5, 2.0, 3.0])
+def test_integral_width_of_cracks_narrower_than_the_blur(width):
+    gray, thin_mask, wide_mask = two_cracks(width, blur_sigma_px=1.2, seed=int(width * 10))
+    segments = skeleton_segments(thin_mask | wide_mask, border_px=20)
+    pairs = width_pairs(gray, thin_mask | wide_mask, segments, WidthConfig())
+    thin = [p for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) < 100 for p in ps]
+    wide = [p for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) > 100 for p in ps]
+    assert len(thin) > 100 and len(wide) > 100
+    measured = np.median([p.width_px for p in thin])
+    assert measured == pytest.approx(width, rel=0.10), measured
+    assert np.median([p.width_px for p in wide]) == pytest.approx(8.0, rel=0.05)
+    assert np.mean([p.method == "edge" for p in wide]) > 0.9
+    if width <= 2.0:  # at sigma 1.2 px a crack reaches 0.9 of the interior's depth from about 4 px
+        assert np.mean([p.method == "integral" for p in thin]) > 0.9
+
+
+def test_the_interior_ratio_is_measured_on_plateaus_and_the_prior_used_without():
+    gray, thin_mask, wide_mask = two_cracks(0.5, blur_sigma_px=1.0, seed=3)
+    config = WidthConfig()
+    linear = gray.astype(np.float64) ** config.decode_gamma
+    distance = cv2.distanceTransform(wide_mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    profiles = [_segment_profiles(linear, wide_mask, distance, seg, config)
+                for seg in skeleton_segments(wide_mask, border_px=20)]
+    assert image_interior_ratio(profiles, config) == pytest.approx(0.2, abs=0.02)
+    distance = cv2.distanceTransform(thin_mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    profiles = [_segment_profiles(linear, thin_mask, distance, seg, config)
+                for seg in skeleton_segments(thin_mask, border_px=20)]
+    assert image_interior_ratio(profiles, config) == config.interior_ratio  # no plateau: the prior
+    # Thin cracks alone, on the prior (0.15 for a true 0.2): off by (1 - 0.15) / (1 - 0.2), about 6 %.
+    segments = skeleton_segments(thin_mask, border_px=20)
+    alone = [p.width_px for ps in width_pairs(gray, thin_mask, segments, config) for p in ps]
+    assert np.median(alone) == pytest.approx(0.5 * 0.8 / 0.85, rel=0.08)
+
+
+def test_the_edge_method_alone_measures_the_blur_of_a_hairline():
+    # Why the integral: at 1.2 px of blur the half-contrast crossings of a 0.5 px crack are about 3 px apart.
+    gray, thin_mask, _ = two_cracks(0.5, blur_sigma_px=1.2, seed=5)
+    segments = skeleton_segments(thin_mask, border_px=20)
+    edge = [p for ps in width_pairs(gray, thin_mask, segments, WidthConfig(method="edge")) for p in ps]
+    assert all(p.method == "edge" for p in edge) and np.median([p.width_px for p in edge]) > 2.0

@@ -26,7 +26,7 @@ from core.fanout import fan_out
 from core.workspace import Workspace
 from flightplan.plan_stage import plan_inspection
 from pipeline.chain import run_job_file
-from simulator.random_scene import RandomSceneOptions, write_random_scene
+from simulator.random_scene import RandomSceneOptions, random_scene, write_random_scene
 from simulator.simulate import simulate
 from workflows.batch import JobResult, run_batch
 from workflows.demo import evaluate_workspace, simulated_job_document
@@ -34,11 +34,16 @@ from workflows.demo import evaluate_workspace, simulated_job_document
 log = logging.getLogger(__name__)
 
 SCENE_FIGURES = ("recall", "precision", "duplicates_resolvable", "length_rel_err_mean", "width_rel_err_mean",
-                 "localization_mm_mean", "distractors_reported", "along_joint_found")
+                 "localization_mm_mean", "distractors_reported", "along_joint_found", "max_width_err",
+                 "mean_width_err", "width_over_1_5x")
 """Per scene: the evaluation's figures, the false cracks on distractors, the worst share found of a crack
-beside a joint."""
+beside a joint; over the found cracks at least ``WIDTH_MIN_GSD`` wide, the median absolute relative error
+of their maximum and mean widths, and how many were reported at more than 1.5 times their true maximum."""
+WIDTH_MIN_GSD = 0.3
+"""Cracks narrower than this (in GSD) are left out of the width figures (issue 19's bound)."""
 HIGHER_IS_BETTER = {"recall", "precision", "along_joint_found"}
 ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
+    "edge-only widths": {"segmentation": {"widths": {"method": "edge"}}},
     "no 3-D joint filter": {"projection": {"joint_filter": False}},
     "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
     "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
@@ -75,9 +80,18 @@ def prepare_scene(seed: int, root: Path, options: RandomSceneOptions) -> Prepare
     return PreparedScene(seed, name, folder / "scene.yaml", folder / "data", job_path, scene.crack_kinds)
 
 
-def _prepare(item: tuple[int, Path, RandomSceneOptions]) -> PreparedScene:
-    """:func:`prepare_scene` of one (seed, root, options): a module-level function, for the process pool."""
-    return prepare_scene(*item)
+def _prepare(item: tuple[int, Path, RandomSceneOptions, bool]) -> PreparedScene:
+    """:func:`prepare_scene` of one (seed, root, options, reuse): module-level, for the process pool.
+
+    With ``reuse`` a scene already simulated under ``root`` is taken as it is (its kinds drawn again
+    from the seed, which fixes them).
+    """
+    seed, root, options, reuse = item
+    folder = Path(root) / "scenes" / f"seed-{seed}"
+    if reuse and (folder / "job.yaml").exists() and (folder / "data" / "ground_truth.json").exists():
+        return PreparedScene(seed, folder.name, folder / "scene.yaml", folder / "data", folder / "job.yaml",
+                             random_scene(seed, options).crack_kinds)
+    return prepare_scene(seed, root, options)
 
 
 def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
@@ -91,6 +105,12 @@ def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
     beside = [r["found_fraction"] for r in result["cracks"]
               if prepared.crack_kinds.get(r["truth_id"]) == "along_joint" and r["found_fraction"] is not None]
     row["along_joint_found"] = min(beside) if beside else None
+    gsd_mm = float(result.get("gsd_mm") or 0.0)
+    found = [r for r in result["cracks"] if "max_width_rel_err" in r and r["max_width_mm"] >= WIDTH_MIN_GSD * gsd_mm]
+    row["max_width_err"] = float(np.median([abs(r["max_width_rel_err"]) for r in found])) if found else None
+    means = [abs(r["mean_width_rel_err"]) for r in found if "mean_width_rel_err" in r]
+    row["mean_width_err"] = float(np.median(means)) if means else None
+    row["width_over_1_5x"] = sum(1 for r in result["cracks"] if r.get("max_width_rel_err", 0.0) > 0.5)
     row["false_positives"] = result["false_positives"]
     row["found_fraction"] = {r["truth_id"]: r["found_fraction"] for r in result["cracks"]}
     return row
@@ -118,15 +138,18 @@ def _merged(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_ablation(prepared: list[PreparedScene], batch_dir: Path, name: str, stages: dict[str, Any],
-                 root: Path) -> list[dict[str, Any]]:
+                 root: Path, rerun_from: str | None = None) -> list[dict[str, Any]]:
     """Rerun each scene's chain with ``stages`` options from the first stage they touch; score each.
+
+    ``rerun_from``: rerun from that stage instead (with no options: the code as it is now, on the
+    baseline's earlier stages, to judge a change of code on the same scenes).
 
     The baseline workspace is copied with hard links (every stage writes its folder anew, atomically,
     so the baseline's files are never changed); the stages the options leave alone are up to date by
     the runner's hashes and are skipped, so an ablation costs segmentation and projection only.
     """
     slug = name.replace(" ", "-").replace("/", "-")
-    first = next(stage for stage in STAGE_ORDER if stage in stages)
+    first = rerun_from or next(stage for stage in STAGE_ORDER if stage in stages)
     rerun = {"logs", *STAGE_ORDER[STAGE_ORDER.index(first):], "report"}  # written anew, not linked
     rows = []
     for scene in prepared:
@@ -148,7 +171,7 @@ def run_ablation(prepared: list[PreparedScene], batch_dir: Path, name: str, stag
         job_path = write_text_atomic(scene.job_path.with_name(f"job-{slug}.yaml"),
                                      yaml.safe_dump(job, sort_keys=False))
         try:
-            run_job_file(job_path, workspace, until="projection")
+            run_job_file(job_path, workspace, rerun_from=first, until="projection")
         except (UserError, StageFailed) as err:
             log.warning("ablation %s, scene %s: %s", name, scene.name, err)
         rows.append(score_scene(scene, workspace))
@@ -157,14 +180,17 @@ def run_ablation(prepared: list[PreparedScene], batch_dir: Path, name: str, stag
 
 def run_random_benchmark(seeds: list[int], root: Path, options: RandomSceneOptions, max_parallel: int = 1,
                          executor: str = "local", address: str | None = None,
-                         ablations: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+                         ablations: dict[str, dict[str, Any]] | None = None, reuse: bool = False,
+                         rerun_from: str | None = None) -> dict[str, Any]:
     """Prepare every seed's scene, run the jobs as one batch in ``root/batch/``, score and summarise them.
 
     ``ablations`` (name: stage options, default none): rows of the ablation table, each over every scene.
+    ``reuse``: take the scenes (and the batch's finished stages) already under ``root``; ``rerun_from``:
+    a row of the current code rerun from that stage on each scene's baseline workspace.
     """
     log.info("random scenes: drawing and simulating %d (seeds %s)", len(seeds), ", ".join(map(str, seeds)))
-    prepared = fan_out(_prepare, [(seed, Path(root), options) for seed in seeds], workers=os.cpu_count() or 1,
-                       name="simulate")
+    prepared = fan_out(_prepare, [(seed, Path(root), options, reuse) for seed in seeds],
+                       workers=os.cpu_count() or 1, name="simulate")
     jobs = [p.job_path for p in prepared]
     batch_dir = Path(root) / "batch"
     results: list[JobResult]
@@ -184,9 +210,13 @@ def run_random_benchmark(seeds: list[int], root: Path, options: RandomSceneOptio
     document = {"benchmark": "random_scenes", "scale": options.scale, "seeds": seeds,
                 "options": options.model_dump(mode="json"), "scenes": rows, "summary": summarise(rows),
                 "ablations": {}}
-    for name, stages in (ablations or {}).items():
+    rows_of = dict(ablations or {})
+    if rerun_from:
+        rows_of[f"this code from {rerun_from}"] = {}
+    for name, stages in rows_of.items():
         log.info("ablation: %s", name)
-        ablated = run_ablation(prepared, batch_dir, name, stages, root)
+        ablated = run_ablation(prepared, batch_dir, name, stages, root,
+                               rerun_from=rerun_from if not stages else None)
         document["ablations"][name] = {"stages": stages, "scenes": ablated, "summary": summarise(ablated)}
     write_text_atomic(Path(root) / "random_scenes.json", json.dumps(document, indent=2) + "\n")
     return document

@@ -2,7 +2,7 @@
 
 usage: python tests/benchmarks/bench_random_scenes.py [OUT.json] [-n 12] [--seeds S,S,...] [--scale 0.5]
        [-w WORK] [--max-parallel N] [--executor local|ray] [--address ADDR] [--no-distractors]
-       [--ablations all|NAME,NAME...]
+       [--ablations all|NAME,NAME...] [--reuse --rerun-from STAGE]
 
 Every run draws ``-n`` new seeds (printed first) unless ``--seeds`` names them; a scene is
 reproduced by its seed alone. Each scene is planned and simulated here, then all jobs run
@@ -10,7 +10,10 @@ as one batch (``workflows.batch``; ``--executor ray`` for a cluster), and each w
 scored against its truth. Prints a row per scene and the median and worst of each figure;
 writes the JSON (``random_scenes.json`` in WORK as well). ``--ablations`` adds a row per
 heuristic turned off (``workflows.random_bench.ABLATIONS``), rerun on the baseline's
-reconstruction of every scene: the median and worst of each figure without it.
+reconstruction of every scene: the median and worst of each figure without it. ``--reuse``
+takes the scenes and finished stages already in WORK (``-w``): with ``--rerun-from STAGE`` the
+current code is rerun from that stage on each of them, a row beside the stored baseline (a
+change of code judged on the very same scenes, without simulating or reconstructing again).
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from workflows.random_bench import ABLATIONS, SCENE_FIGURES, run_random_benchmar
 
 COLUMNS = {"recall": "recall", "precision": "prec", "duplicates_resolvable": "dup", "length_rel_err_mean": "len_err",
            "width_rel_err_mean": "wid_err", "localization_mm_mean": "loc_mm", "distractors_reported": "distr",
-           "along_joint_found": "joint_fd"}
+           "along_joint_found": "joint_fd", "max_width_err": "maxw_err", "mean_width_err": "meanw_err",
+           "width_over_1_5x": "w>1.5x"}
 
 
 def _cell(value: float | int | None) -> str:
@@ -46,7 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--address", default=None)
     parser.add_argument("--no-distractors", action="store_true")
     parser.add_argument("--ablations", default="", help="all, or names from ABLATIONS separated by commas")
+    parser.add_argument("--reuse", action="store_true", help="take the scenes and stages already in WORK")
+    parser.add_argument("--rerun-from", choices=["segmentation", "projection"], default=None)
     args = parser.parse_args(argv)
+    if args.reuse and not args.work:
+        parser.error("--reuse needs -w WORK")
     names = list(ABLATIONS) if args.ablations == "all" else [n for n in args.ablations.split(",") if n]
     unknown = [n for n in names if n not in ABLATIONS]
     if unknown:
@@ -58,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         work = args.work or Path(scratch)
         document = run_random_benchmark(seeds, work, options, max_parallel=args.max_parallel,
                                         executor=args.executor, address=args.address,
-                                        ablations={n: ABLATIONS[n] for n in names})
+                                        ablations={n: ABLATIONS[n] for n in names}, reuse=args.reuse,
+                                        rerun_from=args.rerun_from)
     print(f"\n{'seed':>11} {'state':<7}" + "".join(f"{COLUMNS[k]:>9}" for k in SCENE_FIGURES) + "  kinds")
     for row in document["scenes"]:
         kinds = " ".join(sorted(set(row["kinds"].values())))
