@@ -118,7 +118,7 @@ def width_plot(crack: dict[str, Any], classes: list[WidthClass], font: str, gsd_
     widths = np.asarray(crack["widths_mm"], dtype=float)
     x_max = max(float(along[-1]), 1e-6)
     bounds = [c.lower_mm for c in classes[1:]]
-    y_max = max(float(widths.max(initial=0.0)) * 1.15, min(bounds) * 1.1, 1e-3)
+    y_max = max(float(widths.max(initial=0.0)) * 1.15, min(bounds, default=0.0) * 1.1, 1e-3)
     # The renderer's initial state; without it the drawing selects (and the PDF lists) Helvetica.
     drawing = Drawing(w_total, h_total, initialFontName=font)
     drawing.add(Rect(left, bottom, pw, ph, strokeColor=colors.grey, fillColor=None, strokeWidth=0.5))

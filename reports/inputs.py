@@ -121,6 +121,12 @@ class ReportInputs:
         return None if gsd is None else float(gsd)
 
     @property
+    def metric(self) -> bool:
+        """False when the sfm stage says its georegistration is not metric (unknown: as metric)."""
+        geo = (self.sfm_stats or {}).get("georegistration") or {}
+        return bool(geo.get("metric", True))
+
+    @property
     def origin(self) -> dict[str, float] | None:
         """The geodetic origin of the ENU frame: cracks.json's, else the structure's reference."""
         origin = self.cracks_doc.get("origin")

@@ -224,6 +224,9 @@ def _versions() -> str:
 def _rating_box(worst: WidthClass | None, styles: _Styles) -> Table:
     if worst is None:
         text, colour = "Condition: no cracks found in the inspected region", "#2e9d4e"
+    elif worst.number == 0:
+        text, colour = ("Condition: not rated – the model is not metric, so lengths and widths are in model "
+                        "units (printed as mm), not millimetres"), worst.colour
     else:
         text, colour = f"Condition: class {worst.number} ({worst.name}) \u2013 widest crack {worst.label}", worst.colour
     table = Table([[_p(text, styles.centre)]], colWidths=[TEXT_W])
@@ -283,6 +286,10 @@ def _summary(content: ReportContent, s: _Styles) -> list[Flowable]:
             ("Below resolution", f"{below} crack(s) narrower than the GSD ({fmt_mm(gsd)} mm): width shown as "
                                  f"< GSD and rated by that bound" if below else "none"),
             ("Ground sampling distance", f"{fmt_mm(gsd, 3)} mm per pixel" if gsd else "\u2013")]
+    if not inputs.metric:
+        rows.insert(0, ("Scale", "NOT metric: the georegistration did not fix the model's scale (sfm/stats.json), "
+                                 "so every length and width here is in model units \u00d7 1000, printed as mm; no "
+                                 "width class is given"))
     story += [_fields(rows, s), Spacer(1, 4 * mm), _p("Condition rating by width class", s.h2)]
     table = [["Class", "Max. width", "Cracks", "Length (m)", "Recommendation"]]
     style = []

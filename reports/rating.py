@@ -5,6 +5,9 @@ classes < 0.2, 0.2-0.3, 0.3-1.0 and >= 1.0 mm). A crack's class is that of its m
 width as measured by projection; a crack flagged ``below_resolution`` has no trustworthy
 width, only an upper bound (the GSD), so it is rated by that bound — conservative — and
 printed as "< bound", never as a number. The structure's rating is its worst crack's class.
+A job whose model is not metric (its scale not fixed: real photographs without GPS or
+control, one flat face) gets no class at all (:func:`unrated_classes`): its widths are in
+model units, and a class in millimetres would be a number nobody measured.
 
 The recommendations are the usual guidance for reinforced-concrete towers and piers (the
 0.2-0.3 mm band is where EN 1992-1-1 sets its crack-width limits for the exposure classes
@@ -49,6 +52,8 @@ class WidthClass:
     @property
     def label(self) -> str:
         """The width range as printed, e.g. ``0.2 - 0.3 mm``, ``< 0.2 mm``, ``>= 1.0 mm``."""
+        if self.lower_mm is None and self.upper_mm is None:
+            return "any width (not metric)"
         if self.lower_mm is None:
             return f"< {self.upper_mm:g} mm"
         if self.upper_mm is None:
@@ -78,6 +83,16 @@ def width_classes(bounds_mm: list[float] | tuple[float, ...] = DEFAULT_CLASSES_M
             upper_mm=None if index == count - 1 else float(bounds_mm[index]),
             name=rung[0], recommendation=rung[1], colour=_colour(index, count)))
     return classes
+
+
+UNRATED_NAME = "not rated"
+
+
+def unrated_classes() -> list[WidthClass]:
+    """The single "class" of a job whose model is not metric: every crack, no width bound, grey."""
+    return [WidthClass(number=0, lower_mm=None, upper_mm=None, name=UNRATED_NAME,
+                       recommendation="The model's scale is not fixed, so widths are not millimetres: fly with RTK "
+                                      "or set ground control points and report again.", colour="#8c8c8c")]
 
 
 def resolution_limit_mm(crack: dict[str, Any], gsd_mm: float | None) -> float:

@@ -24,7 +24,7 @@ from reports.glb import glb_bytes
 from reports.inputs import ReportInputs, load_inputs
 from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
-from reports.rating import severity_key, width_classes
+from reports.rating import severity_key, unrated_classes, width_classes
 from reports.spec import ReportJob
 from reports.views3d import views_figure
 
@@ -76,7 +76,7 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) ->
     """Write the four report files of ``inputs`` into ``out_dir``; return their paths."""
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    classes = width_classes(inputs.report_spec.width_classes_mm)
+    classes = width_classes(inputs.report_spec.width_classes_mm) if inputs.metric else unrated_classes()
     gsd = inputs.gsd_mm
     cracks = sorted(inputs.cracks, key=lambda c: severity_key(c, classes, gsd))
     frame = surface_map(inputs.structure, inputs.plan, inputs.all_cracks)

@@ -198,3 +198,17 @@ def test_a_long_stats_mapping_stays_one_short_line():
     line = _text(thresholds)
     assert len(line) < 400 and "(96 in all)" in line and line.startswith("grid 2: 0.5, 0.3")
     assert ", , " not in line  # one separator before the ellipsis
+
+
+def test_a_model_that_is_not_metric_gets_no_width_class(tmp_path):
+    work = make_workspace(tmp_path)
+    stats_path = work / "sfm" / "stats.json"
+    stats = json.loads(stats_path.read_text())
+    stats["georegistration"]["metric"] = False
+    stats_path.write_text(json.dumps(stats))
+    report_workspace(work)
+    text = pdf_text(work / "report" / "report.pdf")
+    assert "Condition: not rated" in text and "not metric" in text and "model units" in text
+    assert "Condition: class" not in text and "(severe)" not in text
+    rows = list(csv.DictReader((work / "report" / "cracks.csv").open()))
+    assert rows and {row["class"] for row in rows} == {"0"}
