@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -256,6 +257,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     merged, kept, dropped = _merge(cracks_only, structure, reject, options, gsd_m)
     timings["merge"] = time.perf_counter() - merge_begin
     measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options)
+    rejected = _rejections([piece for piece in pieces if piece.joint], dropped, measured, records, confirmed,
+                           options, gsd_m)
     for number, record in enumerate(confirmed, start=1):
         record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
@@ -272,10 +275,45 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "dropped_short": len(dropped["short"]),
              "dropped_stubby": len(measured) - len(records),
              "dropped_unconfirmed": len(records) - len(confirmed),
-             "cracks": len(confirmed), "gsd_mm": gsd_mm,
+             "cracks": len(confirmed), "gsd_mm": gsd_mm, "rejected_candidates": rejected,
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]
+
+
+def _rejections(joint_pieces: list, dropped: dict[str, list], measured: list[dict], records: list[dict],
+                confirmed: list[dict], options: ProjectionOptions, gsd_m: float) -> list[dict[str, Any]]:
+    """Every candidate a filter removed, by reason: the image joint filter's pieces (merged into lines), the
+    merged lines the joint, box-edge and length filters dropped, and the measured cracks the width and
+    confirmation tests dropped."""
+    joints = merge_pieces(joint_pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
+                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m, None) if joint_pieces else []
+    kept_records, kept_confirmed = {id(r) for r in records}, {id(r) for r in confirmed}
+    return _rejected_candidates({
+        "joint segments": [m.main for m in joints],
+        "joint line": [m.main for m in dropped["lines"]],
+        "along a box edge": [m.main for m in dropped["edges"]],
+        "shorter than min_length_mm": [m.main for m in dropped["short"]],
+        "length under min_length_to_width widths": [r["polyline_m"] for r in measured if id(r) not in kept_records],
+        "unconfirmed by the images that see it": [r["polyline_m"] for r in records if id(r) not in kept_confirmed]})
+
+
+REJECTED_MAX_POINTS = 200
+"""Points kept of a rejected candidate's polyline in ``stats.json`` (enough to draw it, small enough to read)."""
+
+
+def _rejected_candidates(by_reason: dict[str, list[np.ndarray]]) -> list[dict[str, Any]]:
+    """``rejected_candidates`` of ``projection/stats.json``: what a filter removed, its geometry and why."""
+    out = []
+    for reason, lines in by_reason.items():
+        for line in lines:
+            line = np.asarray(line, dtype=float).reshape(-1, 3)
+            step = max(1, math.ceil(len(line) / REJECTED_MAX_POINTS))
+            thinned = np.vstack([line[::step], line[-1:]]) if len(line) > 1 else line
+            length_mm = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()) * 1000.0
+            out.append({"polyline_m": np.round(thinned, 5).tolist(), "reason": reason,
+                        "length_mm": round(length_mm, 1)})
+    return out
 
 
 def _unconfirmed(record: dict, gsd_mm: float, options: ProjectionOptions) -> bool:

@@ -158,8 +158,13 @@ def crack_segments(crack: dict[str, Any], frame: SurfaceMap) -> tuple[list[np.nd
 
 def draw_elevation_map(ax: Axes, cracks: list[dict[str, Any]], classes: list[WidthClass], gsd_mm: float | None,
                        frame: SurfaceMap, coverage: Coverage | None = None,
-                       joints_m: list[float] | None = None) -> dict[str, LineCollection]:
-    """Draw the map on ``ax``; return each crack's artist by id (one per crack)."""
+                       joints_m: list[float] | None = None,
+                       rejected: list[dict[str, Any]] | None = None) -> dict[str, LineCollection]:
+    """Draw the map on ``ax``; return each crack's artist by id (one per crack).
+
+    ``rejected``: the candidates the projection's filters removed (``projection/stats.json``), drawn faint
+    and dotted beneath the cracks, so an inspector sees what was discarded.
+    """
     x0, x1, z0, z1 = frame.extent
     if coverage is not None:
         shade = np.zeros((*coverage.counts.shape, 4))
@@ -173,6 +178,10 @@ def draw_elevation_map(ax: Axes, cracks: list[dict[str, Any]], classes: list[Wid
         ax.axvline(position, color="0.2", linewidth=0.6, zorder=2)
         ax.text(position + 0.01 * (x1 - x0), z1, face, va="top", fontsize=7, zorder=5,
                 bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0})
+    faint = [piece for candidate in rejected or [] for piece in frame.to_map(candidate["polyline_m"])
+             if len(piece) > 1]
+    if faint:
+        ax.add_collection(LineCollection(faint, colors="0.55", linewidths=0.6, linestyles=(0, (1, 1.5)), zorder=3))
     cmap, norm = _class_norm(classes)
     artists: dict[str, LineCollection] = {}
     for crack in cracks:
@@ -215,7 +224,8 @@ def _set_scale(ax: Axes, frame: SurfaceMap, box_aspect: float) -> str:
 
 def elevation_figure(cracks: list[dict[str, Any]], classes: list[WidthClass], gsd_mm: float | None,
                      frame: SurfaceMap, coverage: Coverage | None, joints_m: list[float],
-                     size_in: tuple[float, float] = (7.2, 8.6)) -> tuple[Figure, dict[str, LineCollection], str]:
+                     size_in: tuple[float, float] = (7.2, 8.6),
+                     rejected: list[dict[str, Any]] | None = None) -> tuple[Figure, dict[str, LineCollection], str]:
     """The map as a figure with its legend; returns (figure, artists by id, scale note)."""
     box_aspect = size_in[1] / size_in[0] * 0.9
     x0, x1, z0, z1 = frame.extent
@@ -224,7 +234,7 @@ def elevation_figure(cracks: list[dict[str, Any]], classes: list[WidthClass], gs
         size_in = (size_in[0], min(size_in[1], size_in[0] * ratio * 0.92 + 1.9))
     fig = Figure(figsize=size_in, dpi=100, layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
-    artists = draw_elevation_map(ax, cracks, classes, gsd_mm, frame, coverage, joints_m)
+    artists = draw_elevation_map(ax, cracks, classes, gsd_mm, frame, coverage, joints_m, rejected)
     note = _set_scale(ax, frame, box_aspect)
     if frame.kind != "box":
         top = ax.secondary_xaxis("top", functions=(lambda a: (a - frame.extent[0]) * frame.metres_per_x,
@@ -239,5 +249,8 @@ def elevation_figure(cracks: list[dict[str, Any]], classes: list[WidthClass], gs
         handles.append(Line2D([], [], color="0.45", linestyle=(0, (6, 3)), linewidth=0.7, label="joint"))
     if frame.region_boxes:
         handles.append(Line2D([], [], color="0.25", linestyle="--", linewidth=0.8, label="inspection region"))
+    if rejected:
+        handles.append(Line2D([], [], color="0.55", linestyle=(0, (1, 1.5)), linewidth=0.6,
+                              label="rejected candidate (see Method and quality)"))
     fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=7, frameon=False)
     return fig, artists, note

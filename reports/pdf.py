@@ -481,6 +481,22 @@ def _timings(*docs: dict[str, Any] | None) -> str:
     return f"{total / 60:.1f} min of processing in the stages that report timings"
 
 
+def _rejected_table(rejected: list[dict[str, Any]], s: _Styles) -> list[Flowable]:
+    """What the projection's filters discarded, by reason (drawn faint and dotted on the elevation map)."""
+    if not rejected:
+        return []
+    reasons: dict[str, list[float]] = {}
+    for candidate in rejected:
+        reasons.setdefault(str(candidate["reason"]), []).append(float(candidate.get("length_mm", 0.0)))
+    table = [["Reason", "Candidates", "Length (m)", "Longest (mm)"]]
+    table += [[reason, str(len(lengths)), f"{sum(lengths) / 1000:.2f}", f"{max(lengths):.0f}"]
+              for reason, lengths in sorted(reasons.items())]
+    return [_p("Rejected candidates", s.h2),
+            _p("Lines the projection found but did not report as cracks, and why; the elevation map draws them "
+               "faint and dotted. An inspector who sees a crack among them can say so in the review.", s.small),
+            _grid(table, [70 * mm, 25 * mm, 25 * mm, TEXT_W - 120 * mm], s)]
+
+
 def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
     inputs = content.inputs
     plan = inputs.plan.derived.to_dict() if inputs.plan is not None else None
@@ -524,6 +540,7 @@ def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
     for title, rows in sections:
         story.append(_p(title, s.h2))
         story.append(_fields(rows, s, 55 * mm) if rows else _p("Not available (see Inputs not available).", s.small))
+    story += _rejected_table((proj or {}).get("rejected_candidates") or [], s)
     story += [_p("Timings", s.h2), _p(_timings(sfm, mesh, seg, proj), s.small), _p("Known limitations", s.h2)]
     limits = ["Only the outer surface in the inspected region is assessed; shaded parts of the map were not seen "
               "sharply by two or more images and are not inspected.",

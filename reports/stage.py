@@ -84,7 +84,9 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) ->
     if coverage is None:
         inputs.missing.append("coverage: neither mesh/stats.json nor a plan gives it; no area is shaded as not "
                               "inspected")
-    fig, artists, note = elevation_figure(cracks, classes, gsd, frame, coverage, list(options.joints_m))
+    rejected = (inputs.projection_stats or {}).get("rejected_candidates", [])
+    fig, artists, note = elevation_figure(cracks, classes, gsd, frame, coverage, list(options.joints_m),
+                                          rejected=rejected)
     map_png = _png(fig, options.figure_dpi)
     start = _timed("map", timings, start)
 

@@ -160,6 +160,10 @@ def test_a_pore_is_not_a_crack(mission, tmp_path):
         found[ratio] = json.loads(written[0].read_text())["cracks"], json.loads(written[1].read_text())
     assert len(found[0.0][0]) == len(truth["cracks"]) + 1  # without the rule the pore is reported
     assert len(found[10.0][0]) == len(truth["cracks"]) and found[10.0][1]["dropped_stubby"] == 1
+    # What the rule removed stays in the stats, where it was and why: the pore, 15 mm long at the pore's place.
+    (stubby,) = [c for c in found[10.0][1]["rejected_candidates"] if c["reason"].startswith("length under")]
+    assert stubby["length_mm"] == pytest.approx(15.0, abs=3.0)
+    assert np.linalg.norm(np.mean(stubby["polyline_m"], axis=0) - centre) < 0.005
     assert [c["id"] for c in found[10.0][0]] == [f"C{k:03d}" for k in range(1, len(truth["cracks"]) + 1)]
     assert evaluate({"cracks": found[10.0][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
 
@@ -193,6 +197,8 @@ def test_a_wide_crack_only_one_view_found_is_dropped(mission, tmp_path):
     assert 3.0 * gsd_mm <= 10.0  # the line is "resolved" at this GSD
     assert len(found["one_off"][0]) == len(truth["cracks"]) + 1  # without the rule it is reported
     assert len(found["one"][0]) == len(truth["cracks"]) and found["one"][1]["dropped_unconfirmed"] == 1
+    (dropped,) = [c for c in found["one"][1]["rejected_candidates"] if c["reason"].startswith("unconfirmed")]
+    assert np.min(np.linalg.norm(np.asarray(dropped["polyline_m"])[:, None] - line[None], axis=2), axis=1).max() < 0.01
     assert evaluate({"cracks": found["one"][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
     assert len(found["all"][0]) == len(truth["cracks"]) + 1  # seen wherever it is visible: a crack
 

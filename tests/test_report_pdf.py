@@ -212,3 +212,16 @@ def test_a_model_that_is_not_metric_gets_no_width_class(tmp_path):
     assert "Condition: class" not in text and "(severe)" not in text
     rows = list(csv.DictReader((work / "report" / "cracks.csv").open()))
     assert rows and {row["class"] for row in rows} == {"0"}
+
+
+def test_rejected_candidates_are_listed_with_their_reason(tmp_path):
+    work = make_workspace(tmp_path)
+    stats_path = work / "projection" / "stats.json"
+    azimuth = np.radians(np.linspace(10.0, 40.0, 30))
+    level = np.stack([2.0 * np.sin(azimuth), 2.0 * np.cos(azimuth), np.full(30, 3.0)], axis=1)
+    stats = json.loads(stats_path.read_text()) | {"rejected_candidates": [
+        {"polyline_m": level.tolist(), "reason": "joint line", "length_mm": 1047.2}]}
+    stats_path.write_text(json.dumps(stats))
+    report_workspace(work)
+    text = pdf_text(work / "report" / "report.pdf")
+    assert "Rejected candidates" in text and "joint line 1 1.05 1047" in text
