@@ -48,6 +48,7 @@ ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
     "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
     "no valley symmetry test": {"segmentation": {"refine": {"min_valley_symmetry": None}}},
+    "no box-edge band": {"projection": {"edge_band_gsd": 0.0}},
     "no collinear join": {"projection": {"collinear_gap_ratio": 0.0}},
     "no length-to-width test": {"projection": {"min_length_to_width": 0.0}},
 }
