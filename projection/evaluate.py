@@ -128,13 +128,13 @@ def _match_detections(detected: dict[str, Any], truth_lines: list, tolerance_m: 
 
 
 def found_fraction(truth_lines: list[Polyline], detected_lines: list[Polyline], min_width_mm: float,
-                   tolerance_m: float) -> float | None:
+                   tolerance_m: float, spacing_m: float) -> float | None:
     """Share of a true crack's length at least ``min_width_mm`` wide that lies within ``tolerance_m`` of a detection.
 
     Unlike the length error it cannot be made good by detecting too much elsewhere: the
     measure of "found over 90 % of its length" (None where no part is that wide).
     """
-    samples = [line.resampled(max(tolerance_m / 4.0, 1e-3)) for line in truth_lines]
+    samples = [line.resampled(spacing_m) for line in truth_lines]
     points = np.concatenate([s.points for s in samples])
     wide = np.concatenate([s.widths_mm for s in samples]) >= min_width_mm
     if not wide.any():
@@ -145,7 +145,7 @@ def found_fraction(truth_lines: list[Polyline], detected_lines: list[Polyline], 
 
 
 def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm: float,
-               tolerance_m: float) -> dict[str, Any]:
+               tolerance_m: float, spacing_m: float) -> dict[str, Any]:
     """One true crack against the detections it owns: lengths, share found, localisation, width error."""
     true_length_mm = sum(line.length_m for line in main) * 1000.0
     resolved_mm = sum(resolved_length_m(line, gsd_mm) for line in main) * 1000.0 if gsd_mm else true_length_mm
@@ -154,7 +154,8 @@ def _truth_row(crack: dict[str, Any], main: list, mine: list[_Detection], gsd_mm
                            "resolved_length_mm": resolved_mm,
                            "resolvable": crack["max_width_mm"] >= gsd_mm,
                            "found_fraction": found_fraction(main, [line for d in mine for line in
-                                                                   crack_polylines(d.crack)], gsd_mm, tolerance_m)}
+                                                                   crack_polylines(d.crack)], gsd_mm, tolerance_m,
+                                                           spacing_m)}
     if not mine:
         return row
     points = np.concatenate([d.points for d in mine])
@@ -188,10 +189,11 @@ def evaluate(detected: dict[str, Any], truth: dict[str, Any], tolerance_mm: floa
     tolerance_m = (tolerance_mm if tolerance_mm is not None else max(5.0, 3.0 * gsd_mm)) / 1000.0
     truth_cracks = truth.get("cracks", [])
     truth_lines = [crack_polylines(c) for c in truth_cracks]
-    detections = _match_detections(detected, truth_lines, tolerance_m, max(tolerance_m / 4.0, 1e-3))
+    spacing_m = max(tolerance_m / 4.0, 1e-3)  # resampling of detections and truth alike
+    detections = _match_detections(detected, truth_lines, tolerance_m, spacing_m)
     false_positives = [str(d.crack["id"]) for d in detections if d.owner is None]
-    rows = [_truth_row(crack, truth_lines[index], [d for d in detections if d.owner == index], gsd_mm, tolerance_m)
-            for index, crack in enumerate(truth_cracks)]
+    rows = [_truth_row(crack, truth_lines[index], [d for d in detections if d.owner == index], gsd_mm, tolerance_m,
+                       spacing_m) for index, crack in enumerate(truth_cracks)]
     distractors = [[Polyline(np.asarray(d["polyline_m"], float).reshape(-1, 3), np.asarray(d["widths_mm"], float))]
                    for d in truth.get("distractors", [])]
     resolvable = [row for row in rows if row["resolvable"]]

@@ -548,7 +548,7 @@ def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
               "the GSD is only known to be below it and is rated by that bound.",
               "The condition classes follow the job's width classes; the cause of cracking (shrinkage, load, "
               "corrosion) is not determined by this method."]
-    if geo is not None and not geo.get("metric", True):
+    if not inputs.metric:
         limits.insert(0, "The georegistration is NOT metric: the scale of lengths and widths is uncertain beyond "
                          "the stated uncertainties. Treat the measurements as relative.")
     story += [_p(f"\u2022 {line}", s.small) for line in limits]

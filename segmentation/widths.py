@@ -64,7 +64,9 @@ class WidthConfig(BaseModel):
     """Exponent that turns the image's stored gray (0–1) into linear intensity (1.0: already linear)."""
     method: Literal["auto", "edge"] = "auto"
     """``auto``: per profile, the edges where it is resolved and the integral elsewhere; ``edge``: the edges
-    (or the mask's boundary) everywhere, the measurement before issue 19, kept to compare against."""
+    (or the mask's boundary) everywhere, as before issue 19, kept to compare against. Both sample the same
+    profiles, ``integral_margin_px`` longer than before, so ``edge`` is the old method on a slightly wider
+    surface sample, not the old numbers bit for bit."""
     interior_ratio: float = Field(0.15, ge=0.0, lt=1.0)
     """Prior of a crack interior's linear intensity over the surface's, where an image has no plateau to
     measure it on. A crack is a slot whose walls take light only through its opening; at the depth-to-width

@@ -139,8 +139,9 @@ class Renderer:
         self.caster = RayCaster(vertices, triangles)
         self.concrete = Concrete(surface, self.chart.seam_m, stain_area)
         self.paths = [_PreparedPath(crack.id, path, self.chart) for crack in cracks for path in crack.paths]
-        self.marks = [(_PreparedPath(f"mark {n}", build_mark(mark, self.chart), self.chart), mark.albedo_factor)
-                      for n, mark in enumerate(surface.marks)]
+        # Each mark's prepared path and its albedo factor, in the scene's order.
+        self.marks = {_PreparedPath(f"mark {n}", build_mark(mark, self.chart), self.chart): mark.albedo_factor
+                      for n, mark in enumerate(surface.marks)}
         self.crack_ids = [crack.id for crack in cracks]
         rng = np.random.default_rng([surface.seed, 0x5A11])
         sun_azimuth = math.radians(surface.sun_azimuth_deg if surface.sun_azimuth_deg is not None
@@ -252,9 +253,8 @@ class Renderer:
 
     def _apply_marks(self, intr: Intrinsics, pose: Pose, img: SurfaceImage, albedo: np.ndarray) -> None:
         """Multiply the albedo under each mark by its factor, in proportion to the mark's coverage."""
-        factors = dict(self.marks)
-        for prepared, near, values in self._coverages(intr, pose, img, list(factors)):
-            albedo[near] *= 1.0 + np.float32(factors[prepared] - 1.0) * values
+        for prepared, near, values in self._coverages(intr, pose, img, list(self.marks)):
+            albedo[near] *= 1.0 + np.float32(self.marks[prepared] - 1.0) * values
 
     def _render_at(self, intr: Intrinsics, pose: Pose, offset: tuple[float, float],
                    pixel_scale: float) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:

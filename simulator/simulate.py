@@ -188,7 +188,7 @@ def simulate(plan_path: Path, scene_path: Path, out_dir: Path, video: bool = Fal
     (_video if video else _stills)(renderer, plan, intr, sim, reference, start_time, writer, max_images)
     write_flight_log(out_dir / "flight_log.csv", writer.rows)
     gsd_mm = float(plan.derived.gsd_mm) * plan.camera.width_px / intr.width
-    marks = [(mark.kind, prepared.path) for mark, (prepared, _) in zip(spec.surface.marks, renderer.marks, strict=True)]
+    marks = [(mark.kind, prepared.path) for mark, prepared in zip(spec.surface.marks, renderer.marks, strict=True)]
     write_json_atomic(out_dir / "ground_truth.json", ground_truth(chart, cracks, writer.seen, reference, gsd_mm,
                                                                   marks))
     write_colmap_model(out_dir / "truth", intr, writer.poses)

@@ -33,8 +33,10 @@ from workflows.demo import evaluate_workspace, simulated_job_document
 
 log = logging.getLogger(__name__)
 
-SCENE_FIGURES = ("recall", "precision", "duplicates_resolvable", "length_rel_err_mean", "width_rel_err_mean",
-                 "localization_mm_mean", "distractors_reported", "along_joint_found", "max_width_err",
+EVALUATION_FIGURES = ("recall", "precision", "duplicates_resolvable", "length_rel_err_mean", "width_rel_err_mean",
+                      "localization_mm_mean")
+"""The figures taken as they are from each scene's ``evaluation.json``."""
+SCENE_FIGURES = (*EVALUATION_FIGURES, "distractors_reported", "along_joint_found", "max_width_err",
                  "mean_width_err", "width_over_1_5x")
 """Per scene: the evaluation's figures, the false cracks on distractors, the worst share found of a crack
 beside a joint; over the found cracks at least ``WIDTH_MIN_GSD`` wide, the median absolute relative error
@@ -101,7 +103,7 @@ def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
     row: dict[str, Any] = {"seed": prepared.seed, "kinds": prepared.crack_kinds}
     if result is None:
         return row | dict.fromkeys(SCENE_FIGURES)
-    row |= {key: result[key] for key in SCENE_FIGURES[:6]}
+    row |= {key: result[key] for key in EVALUATION_FIGURES}
     row["distractors_reported"] = len(result["false_positives_on_distractors"])
     beside = [r["found_fraction"] for r in result["cracks"]
               if prepared.crack_kinds.get(r["truth_id"]) == "along_joint" and r["found_fraction"] is not None]
