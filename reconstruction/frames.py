@@ -30,7 +30,15 @@ from core.workspace import FRAME_IMAGES
 from geometry.geodesy import wgs84_to_enu
 from reconstruction.inputs import ImageInfo, collect_images, decode, to_gray8, to_rgb8
 from reconstruction.keyframes import KeyframeOptions, KeyframeSelector
-from reconstruction.sharpness import Shot, group_bursts, laplacian_variance, select_sharpest, write_scores_csv
+from reconstruction.sharpness import (
+    BURST_MAX_CHANGE,
+    Shot,
+    group_bursts,
+    laplacian_variance,
+    select_sharpest,
+    thumbnail,
+    write_scores_csv,
+)
 from reconstruction.sidecars import interpolate_fixes, parse_srt, read_flight_log
 from reconstruction.video import frame_count, sample_video, sampled_indices, video_fps
 
@@ -41,9 +49,11 @@ class FramesOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     burst_gap_s: Annotated[float, Field(gt=0)] = 2.0
-    """Shots closer in time than this are one burst (with ``burst_move_m``)."""
+    """Shots closer in time than this are one burst (with ``burst_move_m`` and ``burst_max_change``)."""
     burst_move_m: Annotated[float, Field(gt=0)] = 0.15
-    """... and closer in position than this, when positions are known."""
+    """... and closer in position than this to the burst's first shot, when positions are known ..."""
+    burst_max_change: Annotated[float, Field(gt=0, lt=1)] = BURST_MAX_CHANGE
+    """... and with a view that changed less than this from it (``sharpness.BURST_MAX_CHANGE``)."""
     blur_ratio: Annotated[float, Field(ge=0, lt=1)] = 0.35
     """A burst's best shot below this fraction of its neighbours' scores is rejected as blurred."""
     video_rate_hz: Annotated[float, Field(gt=0)] = 15.0
@@ -132,9 +142,12 @@ def select_images(folders: list[Path], out_dir: Path, settings: FramesOptions, r
                   flight_log: Path | None, log: logging.Logger) -> tuple[list[Frame], dict]:
     """Images: decode, score, keep the sharpest of each burst; positions from the flight log or EXIF."""
     scores: dict[str, float] = {}
+    thumbnails: dict[str, np.ndarray] = {}
 
     def score(info: ImageInfo, pixels: np.ndarray) -> None:
-        scores[info.name] = laplacian_variance(to_gray8(pixels))
+        gray = to_gray8(pixels)
+        scores[info.name] = laplacian_variance(gray)
+        thumbnails[info.name] = thumbnail(gray)
 
     collection = collect_images(folders, on_pixels=score)
     for name, reason in collection.skipped:
@@ -152,8 +165,8 @@ def select_images(folders: list[Path], out_dir: Path, settings: FramesOptions, r
         times[info.name] = row.time.replace(tzinfo=None) if row else info.time
     ref = _reference(reference, list(geodetic.values())) if geodetic else None
     enu = {n: wgs84_to_enu(ref, np.array(f)) for n, f in geodetic.items()} if ref else {}
-    shots = [Shot(i.name, times[i.name], enu.get(i.name)) for i in images]
-    bursts = group_bursts(shots, settings.burst_gap_s, settings.burst_move_m)
+    shots = [Shot(i.name, times[i.name], enu.get(i.name), thumbnails[i.name]) for i in images]
+    bursts = group_bursts(shots, settings.burst_gap_s, settings.burst_move_m, settings.burst_max_change)
     selection = select_sharpest([scores[i.name] for i in images], bursts, settings.blur_ratio)
     write_scores_csv(out_dir / "sharpness.csv", [i.name for i in images], [scores[i.name] for i in images],
                      selection)

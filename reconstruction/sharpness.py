@@ -29,13 +29,62 @@ def laplacian_variance(gray: np.ndarray) -> float:
     return float(cv2.Laplacian(gray, cv2.CV_64F, ksize=3).var())
 
 
+THUMBNAIL_SIDE_PX = 192
+"""Shots are compared for the burst grouping at this longer side: the concrete's texture still shows,
+a shot's motion blur (up to a few tens of pixels at full size) hardly does, and one band-passed
+thumbnail per image (55 kB) fits a survey's thousands in memory."""
+
+THUMBNAIL_TILES = 4
+"""... compared tile by tile on a grid of this many tiles a side."""
+
+BURST_MAX_CHANGE = 0.5
+"""Two shots are of one stop only when, in every textured tile, less than this share of the band-passed
+thumbnails' energy changed between them. Measured on simulated missions (192-256 px thumbnails): shots
+of one stop 0.01, with 17 px of motion blur 0.11; consecutive stops 25 % of a frame apart 1.0-1.1,
+also where half the frame is sky and ground that do not move (a vertical column beside a pier)."""
+
+
+def thumbnail(gray: np.ndarray) -> np.ndarray:
+    """The 8-bit grey image reduced to :data:`THUMBNAIL_SIDE_PX` and band-passed (difference of Gaussians,
+    σ 1 and 3 px: the texture, without the shading), float16; for :func:`view_change`."""
+    factor = min(1.0, THUMBNAIL_SIDE_PX / max(gray.shape[:2]))
+    small = cv2.resize(gray, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA).astype(np.float32)
+    return (cv2.GaussianBlur(small, (0, 0), 1.0) - cv2.GaussianBlur(small, (0, 0), 3.0)).astype(np.float16)
+
+
+def view_change(first: np.ndarray, second: np.ndarray) -> float:
+    """How much the view changed between two :func:`thumbnail` s: the largest share of band-passed energy
+    that differs, over the tiles holding at least a quarter of the median tile's energy (0: the same view).
+
+    Tile by tile because a frame can be half sky or ground, which does not move when the drone climbs;
+    and not a shift (phase correlation): that locked on to the unmoved horizon there."""
+    if first.shape != second.shape:
+        return float("inf")
+    a, b = first.astype(np.float32), second.astype(np.float32)
+    rows = np.linspace(0, a.shape[0], THUMBNAIL_TILES + 1).astype(int)
+    cols = np.linspace(0, a.shape[1], THUMBNAIL_TILES + 1).astype(int)
+    energy, changed = [], []
+    for top, bottom in zip(rows[:-1], rows[1:], strict=True):
+        for left, right in zip(cols[:-1], cols[1:], strict=True):
+            tile_a, tile_b = a[top:bottom, left:right], b[top:bottom, left:right]
+            energy.append(float((tile_a**2).sum() + (tile_b**2).sum()))
+            changed.append(float(((tile_a - tile_b) ** 2).sum()))
+    energy_array = np.array(energy)
+    textured = energy_array >= 0.25 * float(np.median(energy_array))
+    if not textured.any() or energy_array.max() <= 0:
+        return 0.0
+    return float(np.max(np.array(changed)[textured] / energy_array[textured]))
+
+
 @dataclass(frozen=True)
 class Shot:
-    """What the burst grouping knows about a shot: name, time and ENU position when known."""
+    """What the burst grouping knows about a shot: name, time, ENU position and thumbnail when known."""
 
     name: str
     time: datetime | None = None
     position: np.ndarray | None = None
+    thumbnail: np.ndarray | None = None
+    """:func:`thumbnail` of the decoded image."""
 
 
 _BURST_NAME = re.compile(r"^(.*\d+)[_-](\d{1,2})$")
@@ -48,23 +97,32 @@ def _burst_key(name: str) -> str | None:
     return match.group(1) if match else None
 
 
-def group_bursts(shots: list[Shot], max_gap_s: float = 2.0, max_move_m: float = 0.15) -> list[list[int]]:
+def group_bursts(shots: list[Shot], max_gap_s: float = 2.0, max_move_m: float = 0.15,
+                 max_change: float = BURST_MAX_CHANGE) -> list[list[int]]:
     """Indices of consecutive shots taken at one stop.
 
-    Consecutive shots are one burst when they were taken within ``max_gap_s`` and, when
-    positions are known, within ``max_move_m`` of each other (flight log or EXIF); with
-    neither, a ``<stop>_<k>`` file name pattern decides; otherwise each shot stands alone.
+    A shot joins the current burst when it was taken within ``max_gap_s`` of the previous shot and,
+    against the burst's first shot, when known: within ``max_move_m`` of its position (flight log or
+    EXIF) and with a view that changed less than ``max_change`` (:func:`view_change`). With none
+    of these, a ``<stop>_<k>`` file name pattern decides; otherwise each shot stands alone.
+
+    Against the first shot, not the previous one: a close-range column of stops 12 cm and 1.8 s
+    apart (0.42 mm GSD) chained into one "burst" of five stops, and four of every five views were
+    thrown away. Time and position only narrow it down: the view's change tells stops apart at any scale.
     """
     bursts: list[list[int]] = []
     for index, shot in enumerate(shots):
         if bursts:
-            previous = shots[bursts[-1][-1]]
+            first, previous = shots[bursts[-1][0]], shots[bursts[-1][-1]]
             same: bool | None = None
             if shot.time is not None and previous.time is not None:
                 same = abs((shot.time - previous.time).total_seconds()) <= max_gap_s
-            if shot.position is not None and previous.position is not None:
-                near = float(np.linalg.norm(shot.position - previous.position)) <= max_move_m
+            if shot.position is not None and first.position is not None:
+                near = float(np.linalg.norm(shot.position - first.position)) <= max_move_m
                 same = near if same is None else same and near
+            if shot.thumbnail is not None and first.thumbnail is not None:
+                still = view_change(first.thumbnail, shot.thumbnail) < max_change
+                same = still if same is None else same and still
             if same is None:
                 key = _burst_key(shot.name)
                 same = key is not None and key == _burst_key(previous.name)

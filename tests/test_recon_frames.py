@@ -10,7 +10,7 @@ import numpy as np
 
 from reconstruction.frames import FramesOptions, select_images
 from reconstruction.keyframes import KeyframeOptions, KeyframeSelector
-from reconstruction.sharpness import Shot, group_bursts, laplacian_variance, select_sharpest
+from reconstruction.sharpness import Shot, group_bursts, laplacian_variance, select_sharpest, thumbnail, view_change
 from tests.test_recon_synth import intrinsics, render, texture, tower_pose, write_jpeg
 
 LOG = logging.getLogger("test")
@@ -51,6 +51,29 @@ def test_bursts_come_from_time_and_position_before_names():
     assert group_bursts(by_name) == [[0], [1], [2, 3]]
     selection = select_sharpest([5.0, 9.0, 1.0], [[0, 1], [2]])
     assert selection.keep == [False, True, True]  # two bursts only: no neighbours to call one blurred
+
+
+def test_stops_close_in_time_and_place_are_told_apart_by_their_views():
+    """A close-range column: stops 1.8 s and 12 cm apart, the upper half of every frame sky that does not move
+    as the drone climbs. Time and position alone call it one burst; the views say four stops, and a stop's
+    second shot, motion-blurred, stays in its stop's burst."""
+    tex, intr = texture(3), intrinsics()
+    t0 = datetime(2025, 1, 1)
+    images = []
+    for stop in range(4):
+        image = render(tex, tower_pose(20.0, 1.5 + 0.03 * stop), intr).copy()
+        image[: image.shape[0] // 2] = 170  # sky: the same in every frame
+        images.append(image)
+    blurred = render(tex, tower_pose(20.0, 1.5), intr, blur_px=9).copy()
+    blurred[: blurred.shape[0] // 2] = 170
+    frames = [images[0], blurred, *images[1:]]
+    shots = [Shot(f"s{k}.jpg", t0 + timedelta(seconds=0.7 * min(k, 1) + 1.8 * max(k - 1, 0)),
+                  np.array([0.0, 0.0, 0.12 * max(k - 1, 0)]), thumbnail(image)) for k, image in enumerate(frames)]
+    assert view_change(shots[0].thumbnail, shots[1].thumbnail) < 0.2  # blur barely changes the view
+    assert view_change(shots[0].thumbnail, shots[2].thumbnail) > 0.8  # a quarter of a frame up: all new
+    assert group_bursts(shots) == [[0, 1], [2], [3], [4]]
+    # Without the views, time and the 15 cm against each burst's first shot merge neighbouring stops.
+    assert group_bursts([Shot(s.name, s.time, s.position) for s in shots]) == [[0, 1, 2], [3, 4]]
 
 
 def test_keyframes_follow_motion_skip_the_hover_and_stay_connected():
