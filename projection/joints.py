@@ -7,6 +7,12 @@ length around a round structure, distance along a face of a box) it is a straigh
 horizontal or vertical line, far longer than it is crooked. A crack that runs along a
 joint (the example scene's crack B) wanders off that line by far more than the tolerance,
 so it survives.
+
+Straight and level is not enough: the typical bending crack of a tower is exactly that, and a
+random scene's level cracks 2-30 mm beside a joint were erased whole. A joint is confirmed by its
+own evidence: it runs through. A segment joint goes round the whole structure and a lift joint
+across the whole face, so a straight level line that a camera sees end short of, with concrete
+beyond its end in view and no line there, is a crack (:func:`ends_in_view`).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import numpy as np
 
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import radius_at
+from projection.raycast import MeshCaster, PosedCamera
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 
@@ -29,6 +36,11 @@ class JointFilter:
     min_length_m: float
     max_rms_m: float
     max_angle_deg: float = 3.0
+    probe_m: float = 0.0
+    """Beyond each end of a candidate, the surface is looked at this far and twice this far
+    (:func:`ends_in_view`); 0 takes every straight level line for a joint."""
+    surface_tolerance_m: float = 0.0
+    """A probe is on the surface a camera sees when that camera's ray meets the mesh this close to it."""
 
 
 def unrolled(structure: StructureSpec | None, points: np.ndarray) -> np.ndarray:
@@ -59,3 +71,44 @@ def is_joint(points: np.ndarray, structure: StructureSpec | None, limits: JointF
     from_level = math.degrees(math.atan2(abs(vt[0, 1]), abs(vt[0, 0])))
     aligned = min(from_level, 90.0 - from_level) <= limits.max_angle_deg
     return length >= limits.min_length_m and rms <= limits.max_rms_m and aligned
+
+
+def _probes(points: np.ndarray, probe_m: float) -> np.ndarray:
+    """(4, 3) points ``probe_m`` and twice that beyond each end of the line, along its end directions."""
+    out = []
+    for end, inner in ((points[0], points[min(len(points) - 1, max(1, len(points) // 10))]),
+                       (points[-1], points[max(0, len(points) - 1 - max(1, len(points) // 10))])):
+        direction = end - inner
+        norm = float(np.linalg.norm(direction))
+        if norm <= 0:
+            continue
+        direction /= norm
+        out += [end + probe_m * direction, end + 2.0 * probe_m * direction]
+    return np.array(out).reshape(-1, 3)
+
+
+def ends_in_view(points: np.ndarray, views: dict[str, PosedCamera], caster: MeshCaster,
+                 limits: JointFilter) -> bool:
+    """True when some camera sees the surface just beyond an end of the line: it stops inside the imaged
+    surface, which a joint does not.
+
+    Beyond each end the line is extended straight (a level line on a round tower bends by under a
+    millimetre over the probes' few centimetres) ``probe_m`` and twice that; a probe counts as seen
+    when it falls in a camera's frame and that camera's ray towards it meets the mesh, not grazing,
+    within ``surface_tolerance_m`` of it. Beyond a pier's corner the probes hang in the air and the
+    rays pass them (a joint running round the corner runs through); beyond the last image a joint
+    goes on unseen.
+    """
+    if limits.probe_m <= 0 or len(points) < 2:
+        return False
+    probes = _probes(np.asarray(points, dtype=float), limits.probe_m)
+    for view in views.values():
+        _, inside = view.in_frame(probes)
+        if not inside.any():
+            continue
+        offsets = probes[inside] - view.centre
+        ranges = np.linalg.norm(offsets, axis=1)
+        hits = caster.cast(view.centre, offsets / ranges[:, None])
+        if np.any(hits.ok & (np.abs(hits.distances - ranges) <= limits.surface_tolerance_m)):
+            return True
+    return False

@@ -112,11 +112,11 @@ Oblique = Callable[[np.ndarray, PosedCamera], np.ndarray]
 
 def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
                      placed: PlacedPoints | None, duplicate_tolerance_m: float,
-                     reject: Callable[[np.ndarray], bool] | None = None,
+                     reject: Callable[[np.ndarray, PosedCamera], bool] | None = None,
                      oblique: Oblique | None = None) -> ImageProjection:
     """Cast one image's segments; drop points within ``duplicate_tolerance_m`` of points already ``placed``.
 
-    ``reject`` (a joint test) marks a whole segment as a joint from its hits; it is still
+    ``reject`` (a joint test) marks a whole segment as a joint from its hits and the view; it is still
     placed, so the next image's pieces of the same joint are recognised as repeats.
     ``oblique`` drops hits the view sees too obliquely (beyond the mesh's own grazing flag).
     """
@@ -137,7 +137,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
         if not keep.any() or len(pair_mm) == 0:
             continue
         points = hits.points[keep]
-        joint = reject is not None and reject(points)
+        joint = reject is not None and reject(points, view)
         rejected += int(joint)
         # Each skeleton point takes the width of the nearest pair along the image (pairs are dense on a skeleton).
         nearest = cKDTree(pair_px).query(skeleton[keep])[1]
@@ -157,7 +157,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
 
 def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dict], caster: MeshCaster,
                           duplicate_tolerance_m: float, incremental: bool = True, progress=None,
-                          reject: Callable[[np.ndarray], bool] | None = None,
+                          reject: Callable[[np.ndarray, PosedCamera], bool] | None = None,
                           oblique: Oblique | None = None
                           ) -> tuple[list[Piece], dict[str, int], dict[str, np.ndarray]]:
     """Project every image's features in flight order (sorted names); return the pieces, counts and sightings.

@@ -29,7 +29,7 @@ from core.errors import UserError
 from core.workspace import CRACKS_JSON, STATS_JSON
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
-from projection.joints import JointFilter, is_joint
+from projection.joints import JointFilter, ends_in_view, is_joint
 from projection.measure import crack_record
 from projection.merge import CollinearRule, merge_pieces
 from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
@@ -99,6 +99,13 @@ class ProjectionOptions(BaseModel):
     joint_max_rms_gsd: float = Field(1.0, ge=0)
     """... and no more crooked than this (RMS off its line) is a joint or formwork line, not a crack."""
     joint_filter: bool = True
+    joint_probe_gsd: float = Field(20.0, ge=0)
+    """A straight level line is a joint only when it runs through: no camera sees the surface this far,
+    or twice this far, beyond either of its ends (projection.joints.ends_in_view; the probe must lie
+    within a quarter of this of the mesh). Each image's segments are tested against its own view, what
+    they make merged against every view. 20 GSD: beyond the blur and the skeleton's ragged end, short
+    of the next crack (random scenes keep cracks 30 mm apart and more). 0 takes every straight level
+    line for a joint, as before 2026-12-20: random scenes' level cracks beside joints were erased."""
     edge_band_gsd: float = Field(30.0, ge=0)
     """On a box: cracks lying mostly this close to a vertical edge, along it, are the silhouette or the
     chamfer's shadow (projection.design); 0 turns the test off."""
@@ -243,18 +250,29 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     gsd_mm = _gsd_mm(views, caster)
     gsd_m = gsd_mm / 1000.0
     timings: dict[str, float] = {}
+    limits = JointFilter(options.joint_min_length_gsd * gsd_m, options.joint_max_rms_gsd * gsd_m,
+                         probe_m=options.joint_probe_gsd * gsd_m,
+                         surface_tolerance_m=options.joint_probe_gsd * gsd_m / 4.0)
+
+    def joint_in_view(points: np.ndarray, view: PosedCamera) -> bool:
+        return is_joint(points, structure, limits) and not ends_in_view(points, {"": view}, caster, limits)
+
+    def joint(points: np.ndarray) -> bool:
+        return is_joint(points, structure, limits) and not ends_in_view(points, views, caster, limits)
+
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
-        limits = JointFilter(options.joint_min_length_gsd * gsd_m, options.joint_max_rms_gsd * gsd_m)
-        reject = (lambda points: is_joint(points, structure, limits)) if options.joint_filter else None
         too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
                        if structure is not None else None)
         pieces, counts, sightings = project_incrementally(
             views, features, caster, options.duplicate_tolerance_gsd * gsd_m, options.incremental,
-            progress=lambda _: bar.update(), reject=reject, oblique=too_oblique)
+            progress=lambda _: bar.update(), reject=joint_in_view if options.joint_filter else None,
+            oblique=too_oblique)
+    released = _release_unconfirmed_joints(pieces, sightings, joint, options, gsd_m) if options.joint_filter else 0
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
-    merged, kept, dropped = _merge(cracks_only, structure, reject, options, gsd_m)
+    merged, kept, dropped = _merge(cracks_only, structure, joint if options.joint_filter else None, options,
+                                   gsd_m)
     timings["merge"] = time.perf_counter() - merge_begin
     measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options)
     rejected = _rejections([piece for piece in pieces if piece.joint], dropped, measured, records, confirmed,
@@ -268,7 +286,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,
              "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
-             "joint_segments_rejected": counts["rejected_segments"], "joint_lines_rejected": len(dropped["lines"]),
+             "joint_segments_rejected": counts["rejected_segments"] - released,
+             "joint_segments_released": released, "joint_lines_rejected": len(dropped["lines"]),
              "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
              "collinear_bridges": sum(len(m.bridges) for m in merged),
              "edge_lines_rejected": len(dropped["edges"]),
@@ -279,6 +298,27 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]
+
+
+def _release_unconfirmed_joints(pieces: list, sightings: dict[str, np.ndarray], joint: Callable,
+                                options: ProjectionOptions, gsd_m: float) -> int:
+    """Segments each image took for a joint go back to the cracks when, merged across images, they are no
+    joint (``joint``: not straight and level, or a camera sees where the line ends); how many went back.
+
+    One image sees a long level crack cross its whole frame like a joint; the image after it sees where
+    it ends. The segments were placed all the same (so later images' points of the line were counted as
+    repeats): released, they carry the crack's points, and their images count as having found it."""
+    joint_pieces = [piece for piece in pieces if piece.joint]
+    if not joint_pieces:
+        return 0
+    lines = merge_pieces(joint_pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
+                         options.min_branch_mm / 1e3, options.gap_gsd * gsd_m, None)
+    released = {key for line in lines if not joint(line.main) for key in line.pieces}
+    for piece in joint_pieces:
+        if (piece.image, piece.segment) in released:
+            piece.joint = False
+            sightings[piece.image] = np.concatenate([sightings[piece.image], piece.points])
+    return sum(1 for piece in joint_pieces if not piece.joint)
 
 
 def _rejections(joint_pieces: list, dropped: dict[str, list], measured: list[dict], records: list[dict],

@@ -47,6 +47,7 @@ HIGHER_IS_BETTER = {"recall", "precision", "along_joint_found"}
 ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "edge-only widths": {"segmentation": {"widths": {"method": "edge"}}},
     "no 3-D joint filter": {"projection": {"joint_filter": False}},
+    "joints without end evidence": {"projection": {"joint_probe_gsd": 0.0}},
     "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
     "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
     "no valley symmetry test": {"segmentation": {"refine": {"min_valley_symmetry": None}}},
