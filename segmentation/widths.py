@@ -82,9 +82,11 @@ class WidthConfig(BaseModel):
     of blur sigma keeps the core's middle half within 1 % of the interior."""
     plateau_min_profiles: int = Field(20, ge=1)
     """Plateau profiles an image needs before its measured interior ratio replaces the prior."""
-    integral_margin_px: float = Field(3.0, gt=0.0)
-    """The deficit is integrated this far beyond the mask's run on each side (the blur's tails: 3 σ at 1 px),
-    against the surface level beyond that."""
+    integral_margin_px: float = Field(2.0, gt=0.0)
+    """The deficit is integrated this far beyond the profile's half-contrast crossings on each side, against
+    the surface level beyond that. A crack narrower than the blur crosses half contrast 1.18 σ from its
+    centre (the Gaussian's half maximum), so 2 px more hold its light to 3 σ for σ up to 1.1 px and to
+    2.8 σ (99.5 %) at 1.2 px; every pixel more adds grain to the integral."""
 
 
 @dataclass(frozen=True)
@@ -208,13 +210,22 @@ def _half_contrast_edges(prof: np.ndarray, inside: np.ndarray, s: np.ndarray, st
     return _Edges(lo, hi, e_lo, e_hi, ok, background, contrast)
 
 
-def _deficits(prof: np.ndarray, edges: _Edges, step: float, margin_px: float) -> tuple[np.ndarray, ...]:
+def _deficits(prof: np.ndarray, edges: _Edges, s: np.ndarray, step: float,
+              margin_px: float) -> tuple[np.ndarray, ...]:
     """Per profile: the light the crack removes (px × linear intensity), its centroid (sample index) and the
-    surface's linear intensity, measured beyond the mask's run plus ``margin_px`` (NaN where nothing is)."""
+    surface's linear intensity, measured beyond the window (NaN where nothing is).
+
+    The window is the profile's own half-contrast crossings plus ``margin_px`` on each side (the mask's run
+    where the profile has none): not the mask's run, which Otsu draws wider than a crack narrower than the
+    blur, and along the darkest grain beside it. On a random scene's 0.7 px crack, integrated over the
+    mask's run plus 3 px, the widths came out 1.53 times the truth (1.24 on a mask drawn along the true
+    line); over the crossings plus 2 px, 1.27 (1.19)."""
     n, n_s = prof.shape
     j = np.arange(n_s)[None, :]
-    margin = int(round(margin_px / step))
-    window = (j >= (edges.lo - margin)[:, None]) & (j <= (edges.hi + margin)[:, None])
+    run_lo, run_hi = s[edges.lo] - step / 2.0, s[edges.hi] + step / 2.0
+    lo = np.where(edges.ok, edges.e_lo, run_lo) - margin_px
+    hi = np.where(edges.ok, edges.e_hi, run_hi) + margin_px
+    window = (s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])
     with warnings.catch_warnings():  # a profile with nothing beyond the window has no surface level: NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         surface_dark = np.nanmedian(np.where(~window, prof, np.nan), axis=1)
@@ -279,7 +290,7 @@ def _segment_profiles(gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, 
 def _segment_pairs(profiles: _SegmentProfiles, ratio: float, config: WidthConfig) -> list[WidthPair]:
     """Width pairs of one segment: the edge method where the profile is resolved, the integral elsewhere."""
     edges, s, step = profiles.edges, profiles.s, config.step_px
-    deficit, centroid, surface = _deficits(profiles.prof, edges, step, config.integral_margin_px)
+    deficit, centroid, surface = _deficits(profiles.prof, edges, s, step, config.integral_margin_px)
     depth = surface * (1.0 - ratio)  # the interior's darkness below the surface, linear
     resolved = edges.ok & (edges.contrast >= config.resolved_depth * depth)
     integral = ~resolved & np.isfinite(deficit) & (depth > 0) & (config.method == "auto")

@@ -225,3 +225,22 @@ def test_the_edge_method_alone_measures_the_blur_of_a_hairline():
     segments = skeleton_segments(thin_mask, border_px=20)
     edge = [p for ps in width_pairs(gray, thin_mask, segments, WidthConfig(method="edge")) for p in ps]
     assert all(p.method == "edge" for p in edge) and np.median([p.width_px for p in edge]) > 2.0
+
+
+@pytest.mark.parametrize("width", [0.5, 0.8, 1.2])
+def test_integral_width_keeps_the_grain_beside_a_hairline_out(width):
+    """Pores and grain (3 % of the pixels darker by up to 60 %, linear) around a crack narrower than the blur,
+    in a mask 5 px wider than it: integrated over the mask's run plus 3 px the grain beside it counted as
+    crack (0.5 px came out 1.21-1.25 times too wide); over the profile's own half-contrast crossings plus
+    2 px, within 12 %."""
+    for seed in (1, 2):
+        gray, thin_mask, wide_mask = two_cracks(width, blur_sigma_px=1.2, seed=seed)
+        rng = np.random.default_rng(100 + seed)
+        pores = (rng.random(gray.shape) < 0.03).astype(np.float32)
+        grain = np.clip(cv2.GaussianBlur(pores, (0, 0), 0.8) * 0.6 + rng.normal(0, 0.02, gray.shape), -0.3, 0.9)
+        gritty = ((gray.astype(np.float64) ** 2.2 * (1.0 - grain)) ** (1 / 2.2)).astype(np.float32)
+        segments = skeleton_segments(thin_mask | wide_mask, border_px=20)
+        pairs = width_pairs(gritty, thin_mask | wide_mask, segments, WidthConfig())
+        thin = [p.width_px for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) < 100
+                for p in ps]
+        assert np.median(thin) == pytest.approx(width, rel=0.12), (seed, np.median(thin))
