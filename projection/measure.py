@@ -20,6 +20,7 @@ from geometry.chart import chart_for
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import box_face_index
 from projection.merge import MergedCrack, arc_length_m
+from segmentation.widths import calibrated_width_error
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 MAX_WIDTH_RUN_GSD = 10.0
@@ -75,8 +76,9 @@ def sustained_max(samples: list[np.ndarray], run_mm: float) -> float:
 
 
 def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | None, gsd_mm: float,
-                 seen_in: list[str]) -> dict:
-    """One entry of ``cracks.json``."""
+                 seen_in: list[str], floor_mm: float | None = None) -> dict:
+    """One entry of ``cracks.json``; ``floor_mm`` is the narrowest width the job's width method resolves
+    (``segmentation.widths.RESOLUTION_FLOOR_PX`` times the GSD; default one GSD)."""
     paths = [(crack.main, crack.main_widths_mm), *crack.branches]
     lengths, areas, sampled = [], [], []
     bridged_mm = 0.0
@@ -97,9 +99,12 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     max_width = sustained_max(sampled, MAX_WIDTH_RUN_GSD * gsd_mm)
     s_main = arc_length_m(crack.main) * 1000.0
     middle = crack.main[int(np.searchsorted(s_main, s_main[-1] / 2.0))] if len(crack.main) else crack.main[0]
-    # Width uncertainty: the spread of the per-image widths about the polyline's, and a quarter
-    # pixel of edge localisation, in quadrature.
-    uncertainty = math.hypot(crack.width_spread_mm, 0.25 * gsd_mm)
+    # Width uncertainty (issue 19): the spread of the per-image widths about the polyline's, and the
+    # method's error at this width in pixels as calibrated through the whole chain, in quadrature.
+    floor_mm = gsd_mm if floor_mm is None else floor_mm
+    calibrated = calibrated_width_error(max_width / gsd_mm if gsd_mm > 0 else 0.0) * max_width
+    uncertainty = math.hypot(crack.width_spread_mm, calibrated)
+    below = bool(max_width < floor_mm)
     detected_in = crack.images
     return {
         "id": crack_id,
@@ -121,6 +126,7 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
         # Of the images that see the crack, the fraction whose segmentation found it.
         "confidence": round(len(detected_in) / max(len(seen_in), len(detected_in), 1), 3),
         "width_uncertainty_mm": round(uncertainty, 4),
-        "below_resolution": bool(max_width < gsd_mm),
+        "below_resolution": below,
+        **({"width_upper_bound_mm": round(floor_mm, 4)} if below else {}),
         "segments": [{"image": image, "segment": segment} for image, segment in crack.pieces],
     }

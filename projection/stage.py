@@ -34,6 +34,7 @@ from projection.measure import crack_record
 from projection.merge import CollinearRule, merge_pieces
 from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
+from segmentation.widths import resolution_floor_px
 
 log = logging.getLogger(__name__)
 
@@ -218,16 +219,22 @@ def _merge(pieces: list, structure: CylinderSpec | FrustumSpec | BoxSpec | None,
     return merged, kept, {"lines": lines, "edges": edges, "short": short}
 
 
+def width_methods(features: dict[str, dict]) -> set[str]:
+    """The width methods the features' pairs came from (``edge``, ``integral``; ``edge`` where unnamed)."""
+    return {pair.get("method", "edge") for document in features.values()
+            for segment in document.get("segments", []) for pair in segment.get("pairs", [])}
+
+
 def _measure(kept: list, sightings: Any, views: dict[str, PosedCamera], caster: MeshCaster,
              structure: CylinderSpec | FrustumSpec | BoxSpec | None, gsd_mm: float,
-             options: ProjectionOptions) -> tuple[list[dict], list[dict], list[dict]]:
+             options: ProjectionOptions, floor_mm: float) -> tuple[list[dict], list[dict], list[dict]]:
     """The kept cracks measured, with the images that found and see them; (measured, not stubby, confirmed)."""
     gsd_m = gsd_mm / 1000.0
     lines_of = [[m.main, *(b for b, _ in m.branches)] for m in kept]
     found_by = finders([np.concatenate(lines) for lines in lines_of], sightings,
                        options.duplicate_tolerance_gsd * gsd_m)
     measured = [crack_record("", replace(crack, images=sorted({*crack.images, *found})), structure, gsd_mm,
-                             _seen_in(views, caster, lines, gsd_m))
+                             _seen_in(views, caster, lines, gsd_m), floor_mm)
                 for crack, found, lines in zip(kept, found_by, lines_of, strict=True)]
     records = [record for record in measured
                if record["length_mm"] >= options.min_length_to_width * record["median_width_mm"]]
@@ -274,14 +281,15 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     merged, kept, dropped = _merge(cracks_only, structure, joint if options.joint_filter else None, options,
                                    gsd_m)
     timings["merge"] = time.perf_counter() - merge_begin
-    measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options)
+    floor_mm = resolution_floor_px(width_methods(features)) * gsd_mm
+    measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options, floor_mm)
     rejected = _rejections([piece for piece in pieces if piece.joint], dropped, measured, records, confirmed,
                            options, gsd_m)
     for number, record in enumerate(confirmed, start=1):
         record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
     document: dict[str, Any] = {"schema": CRACKS_SCHEMA, "frame": "ENU", "gsd_mm": round(gsd_mm, 5),
-                                "cracks": confirmed}
+                                "width_floor_mm": round(floor_mm, 5), "cracks": confirmed}
     if origin:
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,

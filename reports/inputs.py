@@ -121,6 +121,12 @@ class ReportInputs:
         return None if gsd is None else float(gsd)
 
     @property
+    def width_floor_mm(self) -> float | None:
+        """The narrowest width the job's width method resolves at its GSD (cracks.json; else the GSD)."""
+        floor = self.cracks_doc.get("width_floor_mm")
+        return float(floor) if floor is not None else self.gsd_mm
+
+    @property
     def metric(self) -> bool:
         """False when the sfm stage says its georegistration is not metric (unknown: as metric)."""
         geo = (self.sfm_stats or {}).get("georegistration") or {}

@@ -49,7 +49,7 @@ from geometry.specs import BoxSpec, FrustumSpec
 from reports.compare import Change, counts
 from reports.details import crack_crops, width_plot
 from reports.inputs import ReportInputs
-from reports.rating import WidthClass, crack_class, fmt_length, fmt_mm, fmt_width
+from reports.rating import WidthClass, crack_class, fmt_length, fmt_mm, fmt_width, resolution_statement
 
 FONT_DIR = Path("/usr/share/fonts/truetype/dejavu")
 PAGE_W, PAGE_H = A4
@@ -241,6 +241,17 @@ def _worst(content: ReportContent) -> WidthClass | None:
     return max((crack_class(c, content.classes, gsd) for c in content.cracks), key=lambda c: c.number, default=None)
 
 
+def _resolution(content: ReportContent) -> str:
+    """:func:`reports.rating.resolution_statement` for this job: its floor, and its camera where planned."""
+    inputs = content.inputs
+    floor_mm, gsd = inputs.width_floor_mm, inputs.gsd_mm
+    camera = inputs.plan.camera if inputs.plan is not None else None
+    floor_px = floor_mm / gsd if floor_mm and gsd else None
+    standoff_m = gsd * camera.focal_mm / camera.pitch_x_mm / 1000.0 if camera is not None and gsd else None
+    return resolution_statement(content.classes, floor_mm, standoff_m, camera.pitch_x_mm if camera else None,
+                                camera.focal_mm if camera else None, floor_px)
+
+
 def _cover(content: ReportContent, s: _Styles) -> list[Flowable]:
     inputs = content.inputs
     spec = inputs.report_spec
@@ -257,6 +268,8 @@ def _cover(content: ReportContent, s: _Styles) -> list[Flowable]:
                                  f"{inputs.origin['alt_m']:.2f} m ellipsoidal") if inputs.origin else "\u2013"),
             ("Segmentation model", _model_name(inputs)), ("Software", _versions()),
             ("Workspace", str(inputs.workspace.root))]
+    if inputs.metric and inputs.width_floor_mm:
+        rows.insert(1, ("Width resolution", _resolution(content)))
     toc = TableOfContents()
     toc.levelStyles = [ParagraphStyle("toc", fontName=s.font, fontSize=9, leading=13)]
     toc.tableStyle = TableStyle([("FONTNAME", (0, 0), (-1, -1), s.font), ("VALIGN", (0, 0), (-1, -1), "TOP"),
@@ -283,8 +296,9 @@ def _summary(content: ReportContent, s: _Styles) -> list[Flowable]:
             ("Total length", f"{total / 1000:.2f} m ({fmt_length(total)})"),
             ("Maximum width", (f"{fmt_width(widest, 'max_width_mm', gsd)} (crack {widest['id']})" if widest
                                else "\u2013")),
-            ("Below resolution", f"{below} crack(s) narrower than the GSD ({fmt_mm(gsd)} mm): width shown as "
-                                 f"< GSD and rated by that bound" if below else "none"),
+            ("Below resolution", f"{below} crack(s) narrower than this flight resolves "
+                                 f"({fmt_mm(inputs.width_floor_mm)} mm): width shown as < that bound and rated by "
+                                 f"it" if below else "none"),
             ("Ground sampling distance", f"{fmt_mm(gsd, 3)} mm per pixel" if gsd else "\u2013")]
     if not inputs.metric:
         rows.insert(0, ("Scale", "NOT metric: the georegistration did not fix the model's scale (sfm/stats.json), "

@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from geometry.imaging import standoff_for_crack_m
+
 DEFAULT_CLASSES_MM = (0.2, 0.3, 1.0)
 """Class boundaries when the job gives none (mm)."""
 
@@ -96,7 +98,10 @@ def unrated_classes() -> list[WidthClass]:
 
 
 def resolution_limit_mm(crack: dict[str, Any], gsd_mm: float | None) -> float:
-    """Upper bound of a below-resolution crack's width: the GSD, else its reported maximum."""
+    """Upper bound of a below-resolution crack's width: its ``width_upper_bound_mm`` (what the width method
+    resolves at the job's GSD), else the GSD (files written before the bound), else its reported maximum."""
+    if crack.get("width_upper_bound_mm") is not None:
+        return float(crack["width_upper_bound_mm"])
     return float(gsd_mm) if gsd_mm else float(crack["max_width_mm"])
 
 
@@ -105,6 +110,38 @@ def rated_width_mm(crack: dict[str, Any], gsd_mm: float | None) -> float:
     if crack.get("below_resolution"):
         return max(resolution_limit_mm(crack, gsd_mm), float(crack["max_width_mm"]))
     return float(crack["max_width_mm"])
+
+
+def resolution_statement(classes: list[WidthClass], floor_mm: float, standoff_m: float | None = None,
+                         pitch_mm: float | None = None, focal_mm: float | None = None,
+                         floor_px: float | None = None) -> str:
+    """Which of the job's class boundaries this flight's widths tell apart, and the re-flight that would
+    resolve the finest one (issue 19): from the flight planner's formula (standoff for a crack width
+    and a number of pixels across it, ``geometry.imaging.standoff_for_crack_m``) where the camera is known."""
+    bounds = [c.lower_mm for c in classes[1:] if c.lower_mm is not None]
+    if not bounds:
+        return "No width classes."
+    below = [b for b in bounds if b < floor_mm]
+    text = f"Widths are resolved from {fmt_mm(floor_mm)} mm at this flight's GSD."
+    if not below:
+        return text + f" Every class boundary ({', '.join(f'{b:g}' for b in bounds)} mm) lies above it: the " \
+                      "classes are told apart."
+    told = [b for b in bounds if b >= floor_mm]
+    text += (f" The class boundar{'y' if len(below) == 1 else 'ies'} at {', '.join(f'{b:g}' for b in below)} mm "
+             f"lie{'s' if len(below) == 1 else ''} below it: a crack under {fmt_mm(floor_mm)} mm is reported as "
+             f"< {fmt_mm(floor_mm)} mm and rated by that bound, so the classes "
+             f"{', '.join(str(c.number) for c in classes if c.upper_mm is not None and c.upper_mm <= floor_mm)} "
+             f"and {classify(floor_mm - 1e-9, classes).number} are not told apart")
+    text += f" (told apart: {', '.join(f'{b:g}' for b in told)} mm)." if told else "."
+    finest = min(below)
+    gsd_needed = finest / floor_px if floor_px else None
+    if standoff_m and pitch_mm and focal_mm and floor_px:
+        needed = standoff_for_crack_m(finest, floor_px, pitch_mm, focal_mm)
+        text += (f" To resolve {finest:g} mm, fly at a standoff of {needed:.2f} m or less with this camera (now "
+                 f"{standoff_m:.2f} m), or with a lens {standoff_m / needed:.1f} times as long.")
+    elif gsd_needed:
+        text += f" To resolve {finest:g} mm, fly at a GSD of {fmt_mm(gsd_needed, 3)} mm or finer."
+    return text
 
 
 def classify(width_mm: float, classes: list[WidthClass]) -> WidthClass:

@@ -7,6 +7,8 @@ y = 0 (x across, z up), one skeleton point per GSD, as the projected pieces are.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -14,6 +16,12 @@ from scipy.spatial import cKDTree
 from projection.measure import crack_record
 from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
 from projection.pieces import Piece, PlacedPoints
+from segmentation.widths import (
+    EDGE_FLOOR_PX,
+    RESOLVED_MAX_ERROR,
+    calibrated_width_error,
+    resolution_floor_px,
+)
 
 GSD = 1e-3
 LINK = 6 * GSD
@@ -193,3 +201,24 @@ def test_the_maximum_width_is_the_widest_sustained_stretch_not_one_spike():
     # At a GSD of 3 mm the run is 30 mm: the same stretch only just holds its median.
     assert crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 3.0, [])[
         "max_width_mm"] == pytest.approx(1.2, rel=0.01)
+
+
+def test_below_resolution_follows_the_width_methods_floor_and_states_its_bound():
+    """At 1 mm GSD and a floor of 0.5 mm a 0.7 mm crack is resolved, at a floor of 1 mm it is not, and
+    carries the floor as its upper bound. The uncertainty is the calibrated error at its width in pixels,
+    with the spread between images."""
+    heights = np.arange(0.0, 0.3, 0.0015)
+    main = np.stack([np.zeros_like(heights), np.full_like(heights, 1.75), heights], axis=1)
+    crack = MergedCrack(main=main, main_widths_mm=np.full(len(heights), 0.7), width_spread_mm=0.1)
+    resolved = crack_record("C001", crack, None, 1.0, [], floor_mm=0.5)
+    assert not resolved["below_resolution"] and "width_upper_bound_mm" not in resolved
+    assert resolved["width_uncertainty_mm"] == pytest.approx(math.hypot(0.1, calibrated_width_error(0.7) * 0.7),
+                                                             abs=1e-4)
+    record = crack_record("C001", crack, None, 1.0, [], floor_mm=1.0)
+    assert record["below_resolution"] and record["width_upper_bound_mm"] == pytest.approx(1.0)
+
+
+def test_the_resolution_floor_follows_the_calibration():
+    assert resolution_floor_px({"edge"}) == EDGE_FLOOR_PX
+    floor = resolution_floor_px({"edge", "integral"})
+    assert calibrated_width_error(floor) >= RESOLVED_MAX_ERROR > calibrated_width_error(floor * 1.01)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from reports.rating import classify, crack_class, fmt_width, severity_key, width_classes
+from geometry.imaging import gsd_mm as gsd_at
+from reports.rating import classify, crack_class, fmt_width, resolution_statement, severity_key, width_classes
 
 
 def test_default_classes_and_boundaries():
@@ -36,3 +37,24 @@ def test_severity_order():
     cracks = [{"id": "a", "max_width_mm": 0.25, "length_mm": 10.0}, {"id": "b", "max_width_mm": 1.5, "length_mm": 1.0},
               {"id": "c", "max_width_mm": 0.25, "length_mm": 90.0}]
     assert [c["id"] for c in sorted(cracks, key=lambda c: severity_key(c, classes, None))] == ["b", "c", "a"]
+
+
+def test_a_crack_under_the_methods_floor_is_rated_by_its_stated_bound():
+    crack = {"id": "X", "max_width_mm": 0.12, "mean_width_mm": 0.1, "length_mm": 100.0,
+             "width_uncertainty_mm": 0.05, "below_resolution": True, "width_upper_bound_mm": 0.21}
+    assert fmt_width(crack, "max_width_mm", 0.42) == "< 0.21 mm (below resolution)"  # the bound, not the GSD
+    assert crack_class(crack, width_classes(), 0.42).number == 2
+
+
+def test_the_resolution_statement_names_the_classes_not_told_apart_and_the_standoff_that_would():
+    classes = width_classes()
+    pitch_mm, focal_mm, floor_px = 0.00155, 4.5, 0.5
+    standoff_m = 5.0
+    floor_mm = floor_px * gsd_at(pitch_mm, standoff_m, focal_mm)  # 0.86 mm at 5 m
+    text = resolution_statement(classes, floor_mm, standoff_m, pitch_mm, focal_mm, floor_px)
+    assert "0.2, 0.3 mm lie below it" in text and "classes 1, 2 and 3 are not told apart" in text
+    assert "(told apart: 1 mm)" in text
+    # The planner's formula: 0.2 mm with half a pixel across it is a GSD of 0.4 mm, at 0.4 / 0.86 of 5 m.
+    needed = standoff_m * 0.2 / floor_mm
+    assert f"standoff of {needed:.2f} m or less" in text and "now 5.00 m" in text
+    assert resolution_statement(classes, 0.15).endswith("the classes are told apart.")

@@ -26,6 +26,7 @@ from core.fanout import fan_out
 from core.workspace import Workspace
 from flightplan.plan_stage import plan_inspection
 from pipeline.chain import run_job_file
+from reports.rating import classify, crack_class, width_classes
 from simulator.random_scene import RandomSceneOptions, random_scene, write_random_scene
 from simulator.simulate import simulate
 from workflows.batch import JobResult, run_batch
@@ -37,13 +38,17 @@ EVALUATION_FIGURES = ("recall", "precision", "duplicates_resolvable", "length_re
                       "localization_mm_mean")
 """The figures taken as they are from each scene's ``evaluation.json``."""
 SCENE_FIGURES = (*EVALUATION_FIGURES, "distractors_reported", "along_joint_found", "max_width_err",
-                 "mean_width_err", "width_over_1_5x")
+                 "mean_width_err", "width_over_1_5x", "class_right", "class_above_unresolved",
+                 "below_resolution_right")
 """Per scene: the evaluation's figures, the false cracks on distractors, the worst share found of a crack
 beside a joint; over the found cracks at least ``WIDTH_MIN_GSD`` wide, the median absolute relative error
-of their maximum and mean widths, and how many were reported at more than 1.5 times their true maximum."""
+of their maximum and mean widths, and how many were reported at more than 1.5 times their true maximum;
+over every found crack (issue 19), the share rated in its true class (default classes), how many flagged
+below resolution were rated above it, and the share whose ``below_resolution`` is right (true maximum
+under the job's ``width_floor_mm``)."""
 WIDTH_MIN_GSD = 0.3
 """Cracks narrower than this (in GSD) are left out of the width figures (issue 19's bound)."""
-HIGHER_IS_BETTER = {"recall", "precision", "along_joint_found"}
+HIGHER_IS_BETTER = {"recall", "precision", "along_joint_found", "class_right", "below_resolution_right"}
 ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "edge-only widths": {"segmentation": {"widths": {"method": "edge"}}},
     "no 3-D joint filter": {"projection": {"joint_filter": False}},
@@ -115,9 +120,36 @@ def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
     means = [abs(r["mean_width_rel_err"]) for r in found if "mean_width_rel_err" in r]
     row["mean_width_err"] = float(np.median(means)) if means else None
     row["width_over_1_5x"] = sum(1 for r in result["cracks"] if r.get("max_width_rel_err", 0.0) > 0.5)
+    row |= _rating_figures(result, Workspace(workspace))
     row["false_positives"] = result["false_positives"]
     row["found_fraction"] = {r["truth_id"]: r["found_fraction"] for r in result["cracks"]}
     return row
+
+
+def _rating_figures(result: dict[str, Any], ws: Workspace) -> dict[str, float | int | None]:
+    """Over the found cracks: the share rated in the truth's class, how many below resolution were rated
+    above it, the share whose ``below_resolution`` flag is right; as a report rates a crack (its widest
+    detection's rated width, the default classes)."""
+    document = json.loads(ws.cracks_json.read_text(encoding="utf-8"))
+    by_id = {str(c["id"]): c for c in document.get("cracks", [])}
+    gsd_mm = float(document.get("gsd_mm") or result.get("gsd_mm") or 0.0)
+    floor_mm = float(document.get("width_floor_mm") or gsd_mm)
+    classes = width_classes()
+    right = above = flags = total = 0
+    for row in result["cracks"]:
+        mine = [by_id[i] for i in row["detected_ids"] if i in by_id]
+        if not mine:
+            continue
+        total += 1
+        true_class = classify(float(row["max_width_mm"]), classes).number
+        rated = max((crack_class(c, classes, gsd_mm) for c in mine), key=lambda c: c.number).number
+        right += int(rated == true_class)
+        unresolved = any(c.get("below_resolution") for c in mine)
+        above += int(unresolved and rated > true_class)
+        flags += int(unresolved == (float(row["max_width_mm"]) < floor_mm))
+    if not total:
+        return {"class_right": None, "class_above_unresolved": None, "below_resolution_right": None}
+    return {"class_right": right / total, "class_above_unresolved": above, "below_resolution_right": flags / total}
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:

@@ -30,7 +30,8 @@ from workflows.random_bench import ABLATIONS, SCENE_FIGURES, run_random_benchmar
 COLUMNS = {"recall": "recall", "precision": "prec", "duplicates_resolvable": "dup", "length_rel_err_mean": "len_err",
            "width_rel_err_mean": "wid_err", "localization_mm_mean": "loc_mm", "distractors_reported": "distr",
            "along_joint_found": "joint_fd", "max_width_err": "maxw_err", "mean_width_err": "meanw_err",
-           "width_over_1_5x": "w>1.5x"}
+           "width_over_1_5x": "w>1.5x", "class_right": "class_ok", "class_above_unresolved": "cls>unres",
+           "below_resolution_right": "below_ok"}
 
 
 def _cell(value: float | int | None) -> str:
