@@ -78,7 +78,7 @@ def sustained_max(samples: list[np.ndarray], run_mm: float) -> float:
 def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | None, gsd_mm: float,
                  seen_in: list[str], floor_mm: float | None = None) -> dict:
     """One entry of ``cracks.json``; ``floor_mm`` is the narrowest width the job's width method resolves
-    (``segmentation.widths.RESOLUTION_FLOOR_PX`` times the GSD; default one GSD)."""
+    (``segmentation.widths.resolution_floor_px`` times the GSD; default one GSD)."""
     paths = [(crack.main, crack.main_widths_mm), *crack.branches]
     lengths, areas, sampled = [], [], []
     bridged_mm = 0.0
