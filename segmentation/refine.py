@@ -56,6 +56,11 @@ class RefineConfig(BaseModel):
     """Line filter: mean squared orthogonal residual (SSE / area) below which a component is a straight line."""
     line_max_angle_deg: float | None = 10.0
     """Line filter: only lines within this angle of horizontal/vertical (joints, formwork); None = any angle."""
+    line_min_span: Annotated[float, Field(ge=0, le=1)] = 0.7
+    """Line filter: ... and only lines crossing at least this share of the grid's width (height, for a plumb
+    line): a joint or a formwork line runs through the frame, a straight crack ends in it. Without it, a
+    random scene's level crack 15 mm above a joint (0.63 mm, 1.6 px) and a plumb one (0.31 mm), each
+    crossing under half the frame, were erased from every view. 0: any length (seed 002's filter)."""
     smoothing_px: float = 2.0
     """Gaussian σ before the black-hat: averages out surface grain so a crack stays one valley.
     On CrackForest (odd ids, oracle AOI dilated by one cell) σ 0 / 1 / 2 gave tolerant F1 0.52 / 0.72 / 0.78."""
@@ -127,7 +132,8 @@ def line_filter(aoi: np.ndarray, config: RefineConfig) -> np.ndarray:
     """Drop components that are long straight lines: area ≥ ``line_min_cells`` and SSE/area ≤ ``line_max_mse_cells2``.
 
     Joints between tower segments and formwork edges give exactly this (a band one or
-    two cells thick); cracks meander, so their residuals grow with their length.
+    two cells thick); cracks meander, so their residuals grow with their length. A joint is
+    told from a straight crack by its own evidence: it crosses the frame (``line_min_span``).
     """
     n, labels = grid_components(aoi)
     out = aoi.copy()
@@ -138,7 +144,10 @@ def line_filter(aoi: np.ndarray, config: RefineConfig) -> np.ndarray:
         sse, angle = line_fit(rows, cols)
         off_axis = min(angle % 90.0, 90.0 - angle % 90.0)
         axis_ok = config.line_max_angle_deg is None or off_axis <= config.line_max_angle_deg
-        if sse / len(rows) <= config.line_max_mse_cells2 and axis_ok:
+        level = min(angle % 180.0, 180.0 - angle % 180.0) <= 45.0
+        span = np.ptp(cols) + 1 if level else np.ptp(rows) + 1
+        crosses = span >= config.line_min_span * (aoi.shape[1] if level else aoi.shape[0])
+        if sse / len(rows) <= config.line_max_mse_cells2 and axis_ok and crosses:
             out[labels == k] = False
     return out
 

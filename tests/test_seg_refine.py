@@ -60,6 +60,21 @@ def test_line_filter_keeps_a_short_straight_piece():
     assert line_filter(grid, CONFIG).sum() == 5
 
 
+def test_line_filter_keeps_a_straight_crack_that_ends_in_the_frame():
+    """A straight level crack 28 cells long on a 62-cell-wide grid (under half the frame) and a plumb one
+    of 20 cells on 46 rows are cracks; the same lines across the frame are joints or formwork lines
+    (``line_min_span``), and with the span test off (seed 002's filter) all four go."""
+    grid = np.zeros((46, 62), bool)
+    grid[20, 10:38] = True
+    grid[5:25, 50] = True
+    assert (line_filter(grid, CONFIG) == grid).all()
+    for across in (np.s_[30, 2:60], np.s_[:, 56]):
+        line = np.zeros_like(grid)
+        line[across] = True
+        assert not line_filter(line, CONFIG).any()
+    assert not line_filter(grid, RefineConfig(line_min_span=0.0)).any()
+
+
 def test_otsu_in_aoi_finds_the_crack_and_ignores_outside():
     rng = np.random.default_rng(0)
     gray = np.clip(0.6 + rng.normal(0, 0.02, (120, 160)), 0, 1).astype(np.float32)
