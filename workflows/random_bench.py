@@ -55,6 +55,7 @@ ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "joints without end evidence": {"projection": {"joint_probe_gsd": 0.0}},
     "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
     "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
+    "grid line filter at any length": {"segmentation": {"refine": {"line_min_span": 0.0}}},
     "no valley symmetry test": {"segmentation": {"refine": {"min_valley_symmetry": None}}},
     "no box-edge band": {"projection": {"edge_band_gsd": 0.0}},
     "no collinear join": {"projection": {"collinear_gap_ratio": 0.0}},
