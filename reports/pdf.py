@@ -242,14 +242,10 @@ def _worst(content: ReportContent) -> WidthClass | None:
 
 
 def _resolution(content: ReportContent) -> str:
-    """:func:`reports.rating.resolution_statement` for this job: its floor, and its camera where planned."""
+    """:func:`reports.rating.resolution_statement` for this job: its floor and GSD, its standoff where planned."""
     inputs = content.inputs
-    floor_mm, gsd = inputs.width_floor_mm, inputs.gsd_mm
-    camera = inputs.plan.camera if inputs.plan is not None else None
-    floor_px = floor_mm / gsd if floor_mm and gsd else None
-    standoff_m = gsd * camera.focal_mm / camera.pitch_x_mm / 1000.0 if camera is not None and gsd else None
-    return resolution_statement(content.classes, floor_mm, standoff_m, camera.pitch_x_mm if camera else None,
-                                camera.focal_mm if camera else None, floor_px)
+    standoff_m = inputs.plan.derived.standoff_m if inputs.plan is not None else None
+    return resolution_statement(content.classes, inputs.width_floor_mm, inputs.gsd_mm, standoff_m)
 
 
 def _cover(content: ReportContent, s: _Styles) -> list[Flowable]:

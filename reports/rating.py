@@ -21,8 +21,6 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from geometry.imaging import standoff_for_crack_m
-
 DEFAULT_CLASSES_MM = (0.2, 0.3, 1.0)
 """Class boundaries when the job gives none (mm)."""
 
@@ -112,12 +110,12 @@ def rated_width_mm(crack: dict[str, Any], gsd_mm: float | None) -> float:
     return float(crack["max_width_mm"])
 
 
-def resolution_statement(classes: list[WidthClass], floor_mm: float, standoff_m: float | None = None,
-                         pitch_mm: float | None = None, focal_mm: float | None = None,
-                         floor_px: float | None = None) -> str:
+def resolution_statement(classes: list[WidthClass], floor_mm: float, gsd_mm: float | None = None,
+                         standoff_m: float | None = None) -> str:
     """Which of the job's class boundaries this flight's widths tell apart, and the re-flight that would
-    resolve the finest one (issue 19): from the flight planner's formula (standoff for a crack width
-    and a number of pixels across it, ``geometry.imaging.standoff_for_crack_m``) where the camera is known."""
+    resolve the finest one (issue 19). The GSD is proportional to the standoff for a given camera (the
+    planner's formula, ``geometry.imaging.gsd_mm``), so the standoff that resolves a width follows from the
+    flight's measured GSD and its standoff where the plan is known; else the GSD it needs is given."""
     bounds = [c.lower_mm for c in classes[1:] if c.lower_mm is not None]
     if not bounds:
         return "No width classes."
@@ -133,13 +131,15 @@ def resolution_statement(classes: list[WidthClass], floor_mm: float, standoff_m:
              f"{', '.join(str(c.number) for c in classes if c.upper_mm is not None and c.upper_mm <= floor_mm)} "
              f"and {classify(floor_mm - 1e-9, classes).number} are not told apart")
     text += f" (told apart: {', '.join(f'{b:g}' for b in told)} mm)." if told else "."
+    if not gsd_mm:
+        return text
     finest = min(below)
-    gsd_needed = finest / floor_px if floor_px else None
-    if standoff_m and pitch_mm and focal_mm and floor_px:
-        needed = standoff_for_crack_m(finest, floor_px, pitch_mm, focal_mm)
-        text += (f" To resolve {finest:g} mm, fly at a standoff of {needed:.2f} m or less with this camera (now "
-                 f"{standoff_m:.2f} m), or with a lens {standoff_m / needed:.1f} times as long.")
-    elif gsd_needed:
+    gsd_needed = gsd_mm * finest / floor_mm  # the floor is a fixed number of pixels
+    if standoff_m:
+        text += (f" To resolve {finest:g} mm, fly at a standoff of {standoff_m * gsd_needed / gsd_mm:.2f} m or "
+                 f"less with this camera (now {standoff_m:.2f} m), or with a lens {gsd_mm / gsd_needed:.1f} times "
+                 f"as long.")
+    else:
         text += f" To resolve {finest:g} mm, fly at a GSD of {fmt_mm(gsd_needed, 3)} mm or finer."
     return text
 

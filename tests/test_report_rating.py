@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from geometry.imaging import gsd_mm as gsd_at
+from geometry.imaging import standoff_for_gsd_m
 from reports.rating import classify, crack_class, fmt_width, resolution_statement, severity_key, width_classes
 
 
@@ -48,13 +49,13 @@ def test_a_crack_under_the_methods_floor_is_rated_by_its_stated_bound():
 
 def test_the_resolution_statement_names_the_classes_not_told_apart_and_the_standoff_that_would():
     classes = width_classes()
-    pitch_mm, focal_mm, floor_px = 0.00155, 4.5, 0.5
-    standoff_m = 5.0
-    floor_mm = floor_px * gsd_at(pitch_mm, standoff_m, focal_mm)  # 0.86 mm at 5 m
-    text = resolution_statement(classes, floor_mm, standoff_m, pitch_mm, focal_mm, floor_px)
+    pitch_mm, focal_mm, standoff_m = 0.00155, 4.5, 2.5
+    gsd = gsd_at(pitch_mm, standoff_m, focal_mm)  # 0.86 mm at 2.5 m
+    text = resolution_statement(classes, gsd, gsd, standoff_m)  # a floor of one pixel
     assert "0.2, 0.3 mm lie below it" in text and "classes 1, 2 and 3 are not told apart" in text
     assert "(told apart: 1 mm)" in text
-    # The planner's formula: 0.2 mm with half a pixel across it is a GSD of 0.4 mm, at 0.4 / 0.86 of 5 m.
-    needed = standoff_m * 0.2 / floor_mm
-    assert f"standoff of {needed:.2f} m or less" in text and "now 5.00 m" in text
-    assert resolution_statement(classes, 0.15).endswith("the classes are told apart.")
+    # The planner's formula: one pixel across 0.2 mm is a GSD of 0.2 mm, at the standoff that gives it.
+    assert f"standoff of {standoff_for_gsd_m(0.2, pitch_mm, focal_mm):.2f} m or less" in text
+    assert "now 2.50 m" in text
+    assert "a GSD of 0.200 mm or finer" in resolution_statement(classes, gsd, gsd)
+    assert resolution_statement(classes, 0.15, 0.3).endswith("the classes are told apart.")
