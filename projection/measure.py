@@ -20,12 +20,51 @@ from geometry.chart import chart_for
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import box_face_index
 from projection.merge import MergedCrack, arc_length_m
-from segmentation.widths import calibrated_width_error
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 MAX_WIDTH_RUN_GSD = 10.0
 """Shortest run of crack (in GSD) whose median width may be the crack's maximum: ten pixels of crack are
 ten independent profiles in every image, so a single outlier moves the median by at most one rank."""
+CALIBRATED_WIDTH_ERROR = ((0.5, 2.9), (1.0, 0.54), (2.0, 0.35), (float("inf"), 0.21))
+"""(widths up to this many px, relative error of a crack's max width, one sigma) through the whole chain with
+the ``auto`` method: 1.4826 times the median absolute error of the 17 found cracks of six random scenes
+(seeds 1253061898, 1465133361, 1736822761, 2106378747, 2108185599, 794693746; scale 0.5, 2026-12-20), none
+of them a scene the benchmark reports. The error is mostly a bias, not noise: the grain beside a hairline
+and the darker path its mask follows add 0.15-0.2 px, and the max of a crack is taken over its widest
+sustained stretch."""
+
+RESOLVED_MAX_ERROR = 0.5
+"""A width is resolved where the chain's calibrated error at it is under this (one sigma): above it, a
+reported width does not tell one class from the next (0.2 and 0.3 mm boundaries are 50 % apart)."""
+
+EDGE_FLOOR_PX = 1.0
+"""Narrowest width the edge method is taken to resolve: one pixel, the usual convention (its half-contrast
+crossings are set by the blur below a few pixels; the edge-only ablation's sub-pixel maxima were 2-6 times
+the truth)."""
+
+
+def resolution_floor_px(methods: set[str]) -> float:
+    """The narrowest width (px) the job's widths resolve: with the integral method, the upper end of the last
+    band of ``CALIBRATED_WIDTH_ERROR`` whose error is ``RESOLVED_MAX_ERROR`` or more (1 px on today's
+    calibration: the integral's widths are better than the edges' below a pixel, not yet good enough to
+    class them); with the edges alone, ``EDGE_FLOOR_PX``."""
+    if "integral" not in methods:
+        return EDGE_FLOOR_PX
+    floor = 0.0
+    for upper_px, error in CALIBRATED_WIDTH_ERROR:
+        if error >= RESOLVED_MAX_ERROR:
+            floor = upper_px
+    return floor
+
+
+def calibrated_width_error(width_px: float) -> float:
+    """Relative error (one sigma) of a crack's max width of ``width_px`` pixels (CALIBRATED_WIDTH_ERROR)."""
+    for upper_px, error in CALIBRATED_WIDTH_ERROR:
+        if width_px <= upper_px:
+            return error
+    return CALIBRATED_WIDTH_ERROR[-1][1]
+
+
 SAMPLE_STEP_MM = 0.1
 """Spacing of the width samples along a path (the truth's too)."""
 ORIENTATION_TOLERANCE_DEG = 30.0
@@ -78,7 +117,7 @@ def sustained_max(samples: list[np.ndarray], run_mm: float) -> float:
 def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | None, gsd_mm: float,
                  seen_in: list[str], floor_mm: float | None = None) -> dict:
     """One entry of ``cracks.json``; ``floor_mm`` is the narrowest width the job's width method resolves
-    (``segmentation.widths.resolution_floor_px`` times the GSD; default one GSD)."""
+    (:func:`resolution_floor_px` times the GSD; default one GSD)."""
     paths = [(crack.main, crack.main_widths_mm), *crack.branches]
     lengths, areas, sampled = [], [], []
     bridged_mm = 0.0

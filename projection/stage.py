@@ -30,11 +30,10 @@ from core.workspace import CRACKS_JSON, STATS_JSON
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
 from projection.joints import JointFilter, ends_in_view, is_joint
-from projection.measure import crack_record
+from projection.measure import crack_record, resolution_floor_px
 from projection.merge import CollinearRule, merge_pieces
 from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
-from segmentation.widths import resolution_floor_px
 
 log = logging.getLogger(__name__)
 

@@ -89,46 +89,6 @@ class WidthConfig(BaseModel):
     2.8 σ (99.5 %) at 1.2 px; every pixel more adds grain to the integral."""
 
 
-CALIBRATED_WIDTH_ERROR = ((0.5, 2.9), (1.0, 0.54), (2.0, 0.35), (float("inf"), 0.21))
-"""(widths up to this many px, relative error of a crack's max width, one sigma) through the whole chain with
-the ``auto`` method: 1.4826 times the median absolute error of the 17 found cracks of six random scenes
-(seeds 1253061898, 1465133361, 1736822761, 2106378747, 2108185599, 794693746; scale 0.5, 2026-12-20), none
-of them a scene the benchmark reports. The error is mostly a bias, not noise: the grain beside a hairline
-and the darker path its mask follows add 0.15-0.2 px, and the max of a crack is taken over its widest
-sustained stretch."""
-
-RESOLVED_MAX_ERROR = 0.5
-"""A width is resolved where the chain's calibrated error at it is under this (one sigma): above it, a
-reported width does not tell one class from the next (0.2 and 0.3 mm boundaries are 50 % apart)."""
-
-EDGE_FLOOR_PX = 1.0
-"""Narrowest width the edge method is taken to resolve: one pixel, the usual convention (its half-contrast
-crossings are set by the blur below a few pixels; the edge-only ablation's sub-pixel maxima were 2-6 times
-the truth)."""
-
-
-def resolution_floor_px(methods: set[str]) -> float:
-    """The narrowest width (px) the job's widths resolve: with the integral method, the upper end of the last
-    band of ``CALIBRATED_WIDTH_ERROR`` whose error is ``RESOLVED_MAX_ERROR`` or more (1 px on today's
-    calibration: the integral's widths are better than the edges' below a pixel, not yet good enough to
-    class them); with the edges alone, ``EDGE_FLOOR_PX``."""
-    if "integral" not in methods:
-        return EDGE_FLOOR_PX
-    floor = 0.0
-    for upper_px, error in CALIBRATED_WIDTH_ERROR:
-        if error >= RESOLVED_MAX_ERROR:
-            floor = upper_px
-    return floor
-
-
-def calibrated_width_error(width_px: float) -> float:
-    """Relative error (one sigma) of a crack's max width of ``width_px`` pixels (CALIBRATED_WIDTH_ERROR)."""
-    for upper_px, error in CALIBRATED_WIDTH_ERROR:
-        if width_px <= upper_px:
-            return error
-    return CALIBRATED_WIDTH_ERROR[-1][1]
-
-
 @dataclass(frozen=True)
 class WidthPair:
     """One width feature pair: skeleton point, the two edge points across the tangent, the width (all px)."""

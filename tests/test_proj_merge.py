@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from projection.measure import crack_record
-from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
-from projection.pieces import Piece, PlacedPoints
-from segmentation.widths import (
+from projection.measure import (
     EDGE_FLOOR_PX,
     RESOLVED_MAX_ERROR,
     calibrated_width_error,
+    crack_record,
     resolution_floor_px,
 )
+from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
+from projection.pieces import Piece, PlacedPoints
 
 GSD = 1e-3
 LINK = 6 * GSD

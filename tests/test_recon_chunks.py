@@ -200,9 +200,10 @@ def _aligned_errors_mm(source: dict[str, np.ndarray], target: dict[str, np.ndarr
 def test_the_merged_model_registers_what_the_single_run_registers(runs):
     single, chunked = (json.loads((w / "sfm" / "stats.json").read_text()) for w in runs)
     assert_conforms(runs[1] / "sfm" / "stats.json")
-    # 30 of the 33 stops: the frames stage takes the two lowest rows, 7 cm apart, as bursts of one stop.
-    assert single["images_used"] == chunked["images_used"] == 30
-    assert single["registered"] == chunked["registered"] == 30
+    # All 33 stops: the two lowest rows, 7 cm apart, are two stops by their views (until 2026-12-20 the
+    # frames stage took them for bursts of one stop and kept 30).
+    assert single["images_used"] == chunked["images_used"] == 33
+    assert single["registered"] == chunked["registered"] == 33
     assert chunked["unregistered"] == [] and chunked["models"] == 1
     assert chunked["mean_reprojection_error_px"] < 1.0
     note = next(n for n in chunked["notes"] if n.startswith("chunked mapping: 2 bands"))
@@ -236,7 +237,7 @@ def test_the_merged_cameras_agree_with_the_single_run_and_the_truth(runs, sectio
 def test_bands_that_share_no_images_are_reported_and_the_larger_kept(section):
     work = _run(section, "apart", {**CHUNKED, "chunk_overlap_m": 0.0})
     stats = json.loads((work / "sfm" / "stats.json").read_text())
-    assert stats["models"] == 2 and stats["registered"] + len(stats["unregistered"]) == 30
+    assert stats["models"] == 2 and stats["registered"] + len(stats["unregistered"]) == 33
     assert any("not merged" in note and "widen sfm.chunk_overlap_m" in note for note in stats["notes"])
     assert stats["registered"] == max(stats["registered"], *stats["other_models"])
 
@@ -248,5 +249,5 @@ def test_single_threaded_chunked_sfm_is_repeatable(section):
         model = pycolmap.Reconstruction(_run(section, f"repeat{attempt}", {**CHUNKED, "num_threads": 1}) / "sfm"
                                         / "model")
         poses.append({image.name: image.cam_from_world().matrix() for image in model.images.values()})
-    assert poses[0].keys() == poses[1].keys() and len(poses[0]) == 30
+    assert poses[0].keys() == poses[1].keys() and len(poses[0]) == 33
     assert all(np.array_equal(poses[0][name], poses[1][name]) for name in poses[0])
