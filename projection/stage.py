@@ -273,7 +273,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
             views, features, caster, options.duplicate_tolerance_gsd * gsd_m, options.incremental,
             progress=lambda _: bar.update(), reject=joint_in_view if options.joint_filter else None,
             oblique=too_oblique)
-    released = _release_unconfirmed_joints(pieces, sightings, joint, options, gsd_m) if options.joint_filter else 0
+    released, joint_lines = (_release_unconfirmed_joints(pieces, sightings, joint, options, gsd_m)
+                             if options.joint_filter else (0, []))
     timings["project"] = time.perf_counter() - begin
     merge_begin = time.perf_counter()
     cracks_only = [piece for piece in pieces if not piece.joint]
@@ -282,8 +283,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     timings["merge"] = time.perf_counter() - merge_begin
     floor_mm = resolution_floor_px(width_methods(features)) * gsd_mm
     measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options, floor_mm)
-    rejected = _rejections([piece for piece in pieces if piece.joint], dropped, measured, records, confirmed,
-                           options, gsd_m)
+    rejected = _rejections(joint_lines, dropped, measured, records, confirmed)
     for number, record in enumerate(confirmed, start=1):
         record["id"] = f"C{number:03d}"
     timings["total"] = time.perf_counter() - begin
@@ -308,36 +308,37 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
 
 
 def _release_unconfirmed_joints(pieces: list, sightings: dict[str, np.ndarray], joint: Callable,
-                                options: ProjectionOptions, gsd_m: float) -> int:
+                                options: ProjectionOptions, gsd_m: float) -> tuple[int, list]:
     """Segments each image took for a joint go back to the cracks when, merged across images, they are no
     joint (``joint``: not straight and level, or a camera sees where the line ends); how many went back.
 
     One image sees a long level crack cross its whole frame like a joint; the image after it sees where
     it ends. The segments were placed all the same (so later images' points of the line were counted as
-    repeats): released, they carry the crack's points, and their images count as having found it."""
+    repeats): released, they carry the crack's points, and their images count as having found it.
+    Also returns the merged lines that stay joints (the rejected candidates' "joint segments")."""
     joint_pieces = [piece for piece in pieces if piece.joint]
     if not joint_pieces:
-        return 0
+        return 0, []
     lines = merge_pieces(joint_pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m, None)
-    released = {key for line in lines if not joint(line.main) for key in line.pieces}
+    confirmed = [joint(line.main) for line in lines]
+    released = {key for line, kept in zip(lines, confirmed, strict=True) if not kept for key in line.pieces}
     for piece in joint_pieces:
         if (piece.image, piece.segment) in released:
             piece.joint = False
             sightings[piece.image] = np.concatenate([sightings[piece.image], piece.points])
-    return sum(1 for piece in joint_pieces if not piece.joint)
+    return (sum(1 for piece in joint_pieces if not piece.joint),
+            [line for line, kept in zip(lines, confirmed, strict=True) if kept])
 
 
-def _rejections(joint_pieces: list, dropped: dict[str, list], measured: list[dict], records: list[dict],
-                confirmed: list[dict], options: ProjectionOptions, gsd_m: float) -> list[dict[str, Any]]:
+def _rejections(joint_lines: list, dropped: dict[str, list], measured: list[dict], records: list[dict],
+                confirmed: list[dict]) -> list[dict[str, Any]]:
     """Every candidate a filter removed, by reason: the image joint filter's pieces (merged into lines), the
     merged lines the joint, box-edge and length filters dropped, and the measured cracks the width and
     confirmation tests dropped."""
-    joints = merge_pieces(joint_pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
-                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m, None) if joint_pieces else []
     kept_records, kept_confirmed = {id(r) for r in records}, {id(r) for r in confirmed}
     return _rejected_candidates({
-        "joint segments": [m.main for m in joints],
+        "joint segments": [m.main for m in joint_lines],
         "joint line": [m.main for m in dropped["lines"]],
         "along a box edge": [m.main for m in dropped["edges"]],
         "shorter than min_length_mm": [m.main for m in dropped["short"]],
