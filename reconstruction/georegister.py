@@ -123,15 +123,17 @@ def _with_structure(structure: StructureSpec, transform: Similarity, points: np.
                     options: GeoOptions) -> tuple[Similarity, float, float, dict[str, Any]]:
     """Step 3, the structure: scale and tilt from the design surface, then yaw (round) and translation refitted
     to the fixes. Returns the transform, its scale and rotation 1-sigma, and the fit's report."""
-    # The weighted centroid's 1-sigma: how well the fixes place the model horizontally.
-    position_sigma = 1.0 / math.sqrt(float(np.sum(1.0 / sigma ** 2)))
+    # The fixes' weighted centroid and its 1-sigma: where and how well the fixes place the model.
+    weights = 1.0 / sigma ** 2
+    position_sigma = 1.0 / math.sqrt(float(weights.sum()))
+    fixes_centroid = weights @ transform.apply(src) / weights.sum()
     shape = fit_structure(structure, transform.apply(points), scale_sigma, rotation_sigma,
-                          prior_position_sigma_m=position_sigma, seed=options.seed)
+                          prior_position_sigma_m=position_sigma, seed=options.seed, pivot=fixes_centroid)
     transform = transform.then(shape.correction)
-    refit, lever = yaw_translation(transform.apply(src), dst, 1.0 / sigma ** 2, with_yaw=not shape.fits_yaw,
+    refit, lever = yaw_translation(transform.apply(src), dst, weights, with_yaw=not shape.fits_yaw,
                                    axis_fixed=options.pin_axis)
     # Yaw from n fixes at a lever arm L: sigma / (L sqrt(n)) per tangential axis (weighted n).
-    effective_n = float(np.sum(1.0 / sigma ** 2) * np.min(sigma) ** 2)
+    effective_n = float(weights.sum() * np.min(sigma) ** 2)
     yaw_sigma = 0.0 if shape.fits_yaw else math.degrees(float(np.min(sigma)) / (lever * math.sqrt(effective_n)))
     return (transform.then(refit), shape.scale_sigma, math.hypot(shape.tilt_sigma_deg, yaw_sigma),
             _shape_report(structure, shape))

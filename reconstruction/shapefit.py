@@ -157,18 +157,23 @@ def _no_fit(prior_scale_sigma: float, prior_tilt_sigma_deg: float, fits_yaw: boo
 
 def fit_structure(spec: StructureSpec, points: np.ndarray, prior_scale_sigma: float, prior_tilt_sigma_deg: float,
                   prior_position_sigma_m: float = 1.0, max_points: int = 4000, bootstrap: int = 40,
-                  seed: int = 0) -> ShapeFit:
+                  seed: int = 0, pivot: np.ndarray | None = None) -> ShapeFit:
     """Fit the design surface of ``spec`` to ENU-aligned ``points`` (n, 3); see the module docstring.
 
     ``prior_*`` are the 1-sigma uncertainties of the GPS fit the points come from (scale:
-    relative; tilt: degrees; position: metres, of the horizontal translation).
+    relative; tilt: degrees; position: metres, of the horizontal translation), each about
+    ``pivot``: the correction turns and scales about it, and its prior keeps it in place. The
+    GPS fit's errors are those of its fixes' weighted centroid, so that is the pivot to give;
+    None takes the points' centroid. About the points, a turn the fit makes to put one pier face
+    on its plane left the face where the GPS turn's error had swung it, along the face, which no
+    point can see: 1-2 cm on random one-face scenes (the GPS turn's 1.3 degrees at 1.2 m).
     """
     rng = np.random.default_rng(seed)
     points = np.asarray(points, dtype=float)
     if len(points) > max_points:
         points = points[rng.choice(len(points), max_points, replace=False)]
     fits_yaw = isinstance(spec, BoxSpec)
-    pivot = points.mean(axis=0)
+    pivot = points.mean(axis=0) if pivot is None else np.asarray(pivot, dtype=float)
     tilt_sigma = math.radians(max(prior_tilt_sigma_deg, 1e-3))
     prior_sigma = np.array([tilt_sigma, tilt_sigma, max(prior_scale_sigma, 1e-5), max(prior_position_sigma_m, 1e-4),
                             max(prior_position_sigma_m, 1e-4)])

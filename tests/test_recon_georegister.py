@@ -189,3 +189,27 @@ def test_a_structure_fit_starts_from_a_loose_gps_alignment():
     box = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=4.0)
     none = fit_structure(box, rng.normal(0, 0.01, (10, 3)), prior_scale_sigma=0.01, prior_tilt_sigma_deg=1.0)
     assert none.inliers == 0 and none.scale_sigma == 0.01  # no face seen: the GPS alignment stands
+
+
+def test_a_turn_of_the_gps_fit_does_not_slide_a_pier_face_along_itself():
+    """The GPS fit's turn error swings the face about the fixes; the fit turns it back about them.
+
+    One face, 1.2 m in front of the cameras, the GPS alignment turned 1.3 degrees about the fixes'
+    centroid (a random scene's GPS turn uncertainty). Turned back about the points' own centroid,
+    the face lands on its plane but 2.7 cm along it, where no point can tell (the random box scenes'
+    cracks were found 1-2 cm off); about the fixes' centroid, where the GPS put it.
+    """
+    rng = np.random.default_rng(9)
+    pier = BoxSpec(type="box", width_m=2.0, depth_m=1.2, height_m=4.0, rotation_deg=18.0)
+    points = face_point(pier, "north", rng.uniform(0.4, 1.6, 3000), rng.uniform(1.5, 2.5, 3000))
+    grid_u, grid_h = np.meshgrid(np.linspace(0.5, 1.5, 5), np.linspace(1.6, 2.4, 4))
+    middle = face_point(pier, "north", np.array([1.0]), np.array([2.0]))[0] * [1.0, 1.0, 0.0]
+    normal = middle / np.linalg.norm(middle)  # outward: from the axis through the face's middle
+    cams = face_point(pier, "north", grid_u.ravel(), grid_h.ravel()) + 1.2 * normal
+    centroid = cams.mean(axis=0)
+    swing = Rotation.from_rotvec([0.0, 0.0, math.radians(1.3)]).as_matrix()
+    aligned = (points - centroid) @ swing.T + centroid + rng.normal(0, 0.0005, points.shape)
+    about_fixes = fit_structure(pier, aligned, 0.01, 1.3, prior_position_sigma_m=0.004, pivot=centroid)
+    about_points = fit_structure(pier, aligned, 0.01, 1.3, prior_position_sigma_m=0.004)
+    assert np.median(np.linalg.norm(about_fixes.correction.apply(aligned) - points, axis=1)) < 0.003
+    assert np.median(np.linalg.norm(about_points.correction.apply(aligned) - points, axis=1)) > 0.015
