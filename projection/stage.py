@@ -29,9 +29,9 @@ from core.errors import UserError
 from core.workspace import CRACKS_JSON, STATS_JSON
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
-from projection.joints import JointFilter, ends_in_view, is_joint
+from projection.joints import ImageLines, JointFilter, ends_in_view, is_joint
 from projection.measure import crack_record, resolution_floor_px
-from projection.merge import CollinearRule, merge_pieces
+from projection.merge import CollinearRule, MergedCrack, join_collinear, merge_pieces
 from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
 
@@ -106,6 +106,9 @@ class ProjectionOptions(BaseModel):
     they make merged against every view. 20 GSD: beyond the blur and the skeleton's ragged end, short
     of the next crack (random scenes keep cracks 30 mm apart and more). 0 takes every straight level
     line for a joint, as before 2026-12-20: random scenes' level cracks beside joints were erased."""
+    joint_frame_margin_px: float = Field(20.0, ge=0)
+    """... and a probe counts as seen only this far inside a frame: the segmentation's ``border_px``, within
+    which it draws no crack (a joint it did not take for a line ended there, 20 px in, in every view)."""
     edge_band_gsd: float = Field(30.0, ge=0)
     """On a box: cracks lying mostly this close to a vertical edge, along it, are the silhouette or the
     chamfer's shadow (projection.design); 0 turns the test off."""
@@ -199,19 +202,37 @@ def _seen_in(views: dict[str, PosedCamera], caster: MeshCaster, polylines: list[
     return seen
 
 
+def _branches_off_joints(lines: list[MergedCrack], collinear: CollinearRule | None) -> list[MergedCrack]:
+    """The cracks that hang off joint lines, each on its own, joined where they are in line across the joint.
+
+    A crack crossing a joint merges with it, the joint as the main line and the crack's two halves as
+    branches. Kept whole, that was a crack as long as the joint (2.5 m on a random pier, its crossing
+    crack lost in it); dropped whole, the crack went with the joint.
+    """
+    freed = [MergedCrack(main=points, main_widths_mm=widths, images=line.images, pieces=line.pieces)
+             for line in lines for points, widths in line.branches]
+    return join_collinear(freed, collinear) if freed and collinear is not None else freed
+
+
+def _edge_band_m(options: ProjectionOptions, gsd_m: float) -> float:
+    """How near a box's vertical edge the mesh is the edge's (``edge_band_gsd``, ``edge_band_min_mm``)."""
+    return max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
+
+
 def _merge(pieces: list, structure: CylinderSpec | FrustumSpec | BoxSpec | None, reject: Callable | None,
            options: ProjectionOptions, gsd_m: float) -> tuple[list, list, dict[str, list]]:
     """Merge the placed pieces across images; (merged, kept longest first, the dropped by reason)."""
     collinear = CollinearRule(options.collinear_gap_ratio, options.collinear_max_gap_gsd * gsd_m,
                               options.collinear_angle_deg, options.link_gsd * gsd_m, options.gap_gsd * gsd_m)
+    collinear = collinear if options.collinear_gap_ratio > 0 else None
     merged = merge_pieces(pieces, options.spacing_gsd * gsd_m, options.link_gsd * gsd_m,
-                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m,
-                          collinear if options.collinear_gap_ratio > 0 else None)
+                          options.min_branch_mm / 1e3, options.gap_gsd * gsd_m, collinear)
     # Joints assembled from short pieces only show as a line after the merge: test again.
-    lines = [m for m in merged if reject is not None and reject(m.main) and not m.branches]
-    band_m = max(options.edge_band_gsd * gsd_m, options.edge_band_min_mm / 1000.0) if options.edge_band_gsd else 0.0
-    edges = [m for m in merged if along_box_edge(structure, m.main, band_m)]
-    rejected = {id(m) for m in (*lines, *edges)}  # by identity: the cracks' arrays make == ambiguous
+    lines = [m for m in merged if reject is not None and reject(m.main)]
+    joint_ids = {id(m) for m in lines}  # by identity: the cracks' arrays make == ambiguous
+    merged = [m for m in merged if id(m) not in joint_ids] + _branches_off_joints(lines, collinear)
+    edges = [m for m in merged if along_box_edge(structure, m.main, _edge_band_m(options, gsd_m))]
+    rejected = joint_ids | {id(m) for m in edges}
     short = [m for m in merged if m.length_m * 1000.0 < options.min_length_mm]
     rejected |= {id(m) for m in short}
     kept = sorted((m for m in merged if id(m) not in rejected), key=lambda m: -m.length_m)
@@ -258,13 +279,17 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     timings: dict[str, float] = {}
     limits = JointFilter(options.joint_min_length_gsd * gsd_m, options.joint_max_rms_gsd * gsd_m,
                          probe_m=options.joint_probe_gsd * gsd_m,
-                         surface_tolerance_m=options.joint_probe_gsd * gsd_m / 4.0)
+                         surface_tolerance_m=options.joint_probe_gsd * gsd_m / 4.0,
+                         frame_margin_px=options.joint_frame_margin_px, edge_band_m=_edge_band_m(options, gsd_m))
+    lines = {name: ImageLines.from_features(document) for name, document in features.items()}
+    name_of = {id(view): name for name, view in views.items()}
 
     def joint_in_view(points: np.ndarray, view: PosedCamera) -> bool:
-        return is_joint(points, structure, limits) and not ends_in_view(points, {"": view}, caster, limits)
+        return is_joint(points, structure, limits) and not ends_in_view(
+            points, {name_of[id(view)]: view}, caster, limits, structure, lines)
 
     def joint(points: np.ndarray) -> bool:
-        return is_joint(points, structure, limits) and not ends_in_view(points, views, caster, limits)
+        return is_joint(points, structure, limits) and not ends_in_view(points, views, caster, limits, structure, lines)
 
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
         too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from projection.joints import JointFilter, is_joint
 from projection.measure import (
     EDGE_FLOOR_PX,
     RESOLVED_MAX_ERROR,
@@ -22,6 +23,7 @@ from projection.measure import (
 )
 from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
 from projection.pieces import Piece, PlacedPoints
+from projection.stage import ProjectionOptions, _merge
 
 GSD = 1e-3
 LINK = 6 * GSD
@@ -222,3 +224,18 @@ def test_the_resolution_floor_follows_the_calibration():
     assert resolution_floor_px({"edge"}) == EDGE_FLOOR_PX
     floor = resolution_floor_px({"edge", "integral"})
     assert calibrated_width_error(floor) >= RESOLVED_MAX_ERROR > calibrated_width_error(floor * 1.01)
+
+
+def test_a_crack_crossing_a_joint_stays_when_the_joint_goes():
+    """Merged with the joint it crosses, a crack is two branches off the joint's line. The joint is dropped,
+    the crack kept, one crack across the joint: before, the whole was kept as a crack as long as the joint
+    (or, had it been dropped, the crack would have gone with it)."""
+    joint = piece((0.0, 1.0), (1.0, 1.0), "a.jpg", 0)
+    below, above = piece((0.5, 0.8), (0.5, 0.996), "a.jpg", 1), piece((0.5, 1.004), (0.5, 1.2), "a.jpg", 2)
+    limits = JointFilter(min_length_m=0.1, max_rms_m=GSD)
+    merged, kept, dropped = _merge([joint, below, above], None, lambda main: is_joint(main, None, limits),
+                                   ProjectionOptions(), GSD)
+    assert len(dropped["lines"]) == 1 and dropped["lines"][0].length_m > 0.9
+    assert len(kept) == 1
+    assert kept[0].length_m == pytest.approx(0.4, abs=0.02)
+    assert np.ptp(kept[0].main[:, 0]) < 0.005  # along the crack, not the joint
