@@ -24,6 +24,7 @@ say so where they are defined.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated
 
 import cv2
@@ -180,10 +181,8 @@ def darkness(gray: np.ndarray, background_px: int, smoothing_px: float = 0.0) ->
 
 
 LINE_EDGE_PX = 3
-"""A joint band's blurred edges: never crack pixels, like the band (:func:`otsu_in_aoi`)."""
-LINE_HALO_PX = 10
-"""What lies mostly within this of a joint band runs along it (:func:`cut_lines`): on the simulated
-towers, Otsu's crumbs of a joint's halo reach 5-10 px from the band at 1000 px image width."""
+"""A joint band's blurred edges: never crack pixels, like the band (:func:`otsu_in_aoi`); what lies
+mostly within them runs along the band (:func:`cut_lines`)."""
 
 
 def line_edges(lines: np.ndarray, reach_px: int = LINE_EDGE_PX) -> np.ndarray:
@@ -311,8 +310,9 @@ def joint_lines(gray: np.ndarray, config: RefineConfig) -> np.ndarray:
         # evidence: mixed, the grain's specks in the one pulled the other's track off its line.
         faint_seeds = (evidence > FAINT_LINE_Z).astype(np.uint8)
         faint_track = (evidence > FAINT_TRACK_Z).astype(np.uint8)
-        for seeds, track, max_rms in ((dark_mask, dark_mask, None), (faint_seeds, faint_track, FAINT_MAX_RMS_PX)):
-            lines |= _straight_bands(seeds, track, axis, run, band, max_rms)
+        for seeds, track, max_rms, smear in ((dark_mask, dark_mask, None, 0),
+                                             (faint_seeds, faint_track, FAINT_MAX_RMS_PX, run // 2)):
+            lines |= _straight_bands(seeds, track, axis, run, band, max_rms, smear)
     lines = cv2.dilate(lines, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     return cv2.resize(lines, (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
 
@@ -386,9 +386,16 @@ def line_evidence(gray: np.ndarray, axis: int, length_px: int) -> np.ndarray:
 
 
 def _straight_bands(seeds: np.ndarray, track: np.ndarray, axis: int, run: int, band: int,
-                    max_rms_px: float | None = None) -> np.ndarray:
+                    max_rms_px: float | None = None, smear_px: int = 0) -> np.ndarray:
     """The bands of the runs of ``seeds`` at least ``run`` long along ``axis``, each tracked through ``track``
-    (:func:`_band_across`, ``max_rms_px`` its straightness)."""
+    (:func:`_band_across`, ``max_rms_px`` its straightness).
+
+    ``smear_px``: how far the seeds run on past a line's ends (the faint evidence is averaged along the
+    line: half its kernel at each end). A band is kept only where its own seeds, less that, cover
+    ``SPAN_FRACTION`` of the frame: a joint or a formwork line runs through. Without it a random pier's
+    straight level crack 1.6 mm wide over 66 % of the frame, its evidence smeared to 69 % and tracked on
+    to the edges, was taken for a line and erased.
+    """
     element = cv2.getStructuringElement(cv2.MORPH_RECT, (run, 1) if axis == 1 else (1, run))
     opened = cv2.morphologyEx(seeds, cv2.MORPH_OPEN, element)
     lines = np.zeros_like(seeds)
@@ -397,8 +404,12 @@ def _straight_bands(seeds: np.ndarray, track: np.ndarray, axis: int, run: int, b
     n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
     for k in range(1, n):
         extent = stats[k, cv2.CC_STAT_WIDTH if axis == 1 else cv2.CC_STAT_HEIGHT]
-        if stats[k, cv2.CC_STAT_AREA] <= 0.5 * band * extent:
-            lines |= _band_across(labels == k, track, axis, stats[k, cv2.CC_STAT_AREA] / extent, max_rms_px)
+        if stats[k, cv2.CC_STAT_AREA] > 0.5 * band * extent:
+            continue
+        found = _band_across(labels == k, track, axis, stats[k, cv2.CC_STAT_AREA] / extent, max_rms_px)
+        covered = np.count_nonzero((found & seeds).any(axis=0 if axis == 1 else 1))
+        if covered - smear_px >= SPAN_FRACTION * seeds.shape[axis]:
+            lines |= found
     return lines
 
 
@@ -481,8 +492,8 @@ def _band_across(seed: np.ndarray, dark: np.ndarray, axis: int, thickness_px: fl
 
 def cut_lines(mask: np.ndarray, lines: np.ndarray, max_share: float) -> tuple[np.ndarray, int]:
     """``mask`` less the ``lines`` pixels and less the components then left with more than ``max_share``
-    of their pixels within ``LINE_HALO_PX`` of a line; and how many components went (wholly on a
-    line, or along one).
+    of their pixels within ``LINE_EDGE_PX`` of a line (its blurred edge); and how many components went
+    (wholly on a line, or along one).
 
     Cutting, not dropping what touches a line: a crack crossing a joint is one component with the
     joint's pixels, most of them on the joint, and it was lost with them (on an unseen tower three
@@ -497,7 +508,9 @@ def cut_lines(mask: np.ndarray, lines: np.ndarray, max_share: float) -> tuple[np
     n, labels = cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)
     if n <= 1:
         return cut, vanished
-    near = line_edges(lines, LINE_HALO_PX)
+    # The edge, not a wider halo: 10 px beyond it erased a random pier's level crack 10 mm from its
+    # joint's edge (1.1 mm GSD) in every view; the band and its edge are already cut out of Otsu.
+    near = line_edges(lines, LINE_EDGE_PX)
     total = np.bincount(labels.ravel(), minlength=n)
     along = np.bincount(labels[near], minlength=n)
     drop = along > max_share * np.maximum(total, 1)
@@ -505,10 +518,50 @@ def cut_lines(mask: np.ndarray, lines: np.ndarray, max_share: float) -> tuple[np
     return cut & ~drop[labels], vanished + int(drop.sum())
 
 
+LINE_SAMPLE_PX = 8
+"""A joint line's centre is written every this many columns (rows, for a plumb line): its band is
+straight or gently curved, and the projection only asks whether a point lies on it."""
+
+
+@dataclass(frozen=True)
+class JointLine:
+    """A band :func:`joint_lines` took for a joint or formwork line: its centre and half-width, in pixels."""
+
+    points_px: np.ndarray
+    """(n, 2) centre points (x, y), COLMAP's pixel convention (pixel centre at +0.5), along the band."""
+    half_width_px: float
+
+    def to_json(self) -> dict:
+        """The ``lines`` entry of ``features.json``."""
+        return {"points_px": [[round(float(x), 2), round(float(y), 2)] for x, y in self.points_px],
+                "half_width_px": round(self.half_width_px, 2)}
+
+
+def line_centres(lines: np.ndarray) -> list[JointLine]:
+    """The bands of a :func:`joint_lines` mask as centre lines: each band's centre row in every
+    ``LINE_SAMPLE_PX``-th column it covers (centre column per row, for a band taller than wide)."""
+    out = []
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(lines.astype(np.uint8), connectivity=8)
+    for k in range(1, n):
+        x, y, w, h = stats[k, :4]
+        rows, cols = np.nonzero(labels[y:y + h, x:x + w] == k)
+        along, across = (cols, rows) if w >= h else (rows, cols)
+        steps = np.arange(0, along.max() + 1, LINE_SAMPLE_PX)
+        centres = [(float(a), float(across[along == a].mean())) for a in steps if np.any(along == a)]
+        if not centres:
+            continue
+        points = np.array(centres) + 0.5
+        points = points + [x, y] if w >= h else points[:, ::-1] + [x, y]
+        half = 0.5 * len(rows) / max(float(np.ptp(along)) + 1.0, 1.0)
+        out.append(JointLine(points, half))
+    return out
+
+
 def refine(
     gray: np.ndarray, probs: np.ndarray, geometry: GridGeometry, config: RefineConfig
-) -> tuple[np.ndarray, dict]:
-    """The whole chain: grid probabilities → pixel crack mask. Returns (mask, stats for ``stats.json``)."""
+) -> tuple[np.ndarray, dict, list[JointLine]]:
+    """The whole chain: grid probabilities → pixel crack mask. Returns (mask, stats for ``stats.json``, the
+    joint and formwork lines found, which the projection's joint test asks whether a line runs on)."""
     aoi_cells = filter_grid(probs, config)
     lines = joint_lines(gray, config) if config.joint_run_fraction and aoi_cells.any() else None
     aoi_px = geometry.to_pixels(aoi_cells, *gray.shape)
@@ -523,4 +576,4 @@ def refine(
         mask, steps = drop_steps(gray, mask, config.min_valley_symmetry, config.valley_margin_px)
     stats = {"aoi_cells": int(aoi_cells.sum()), "otsu_thresholds": thresholds, "crack_px": int(mask.sum()),
              "joint_components_dropped": on_joints, "step_components_dropped": steps}
-    return mask, stats
+    return mask, stats, line_centres(lines) if lines is not None else []

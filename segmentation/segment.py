@@ -33,7 +33,7 @@ from core.fanout import fan_out, in_ray_task
 from core.workspace import STATS_JSON
 from segmentation.io import FEATURES_SCHEMA, IMAGE_SUFFIXES, read_gray, write_features, write_grid, write_mask
 from segmentation.model import STRIDE, GridNet, fuse_for_inference, load_checkpoint, native_input_px, resolve_device
-from segmentation.refine import RefineConfig, otsu_in_aoi, pixel_filter, refine
+from segmentation.refine import JointLine, RefineConfig, otsu_in_aoi, pixel_filter, refine
 from segmentation.skeleton import Segment, skeleton_segments
 from segmentation.tiling import DEFAULT_PATCH_PX, FLIP_AVERAGE_ABOVE, GridGeometry, image_grid, predict_grid
 from segmentation.widths import WidthConfig, WidthPair, width_pairs
@@ -120,8 +120,12 @@ def features_document(
     model: dict,
     segments: list[Segment],
     pairs: list[list[WidthPair]],
+    lines: list[JointLine] | None = None,
 ) -> dict:
-    """The ``towerscan.features/1`` document; pixel coordinates are COLMAP's (pixel centre at +0.5)."""
+    """The ``towerscan.features/1`` document; pixel coordinates are COLMAP's (pixel centre at +0.5).
+
+    ``lines``: the joint and formwork lines the refinement cut out (the ``lines`` key, beside the contract's:
+    where a line runs on, the projection's joint test sees no end)."""
     return {
         "schema": FEATURES_SCHEMA,
         "image": image.name,
@@ -138,13 +142,14 @@ def features_document(
             }
             for i, (seg, seg_pairs) in enumerate(zip(segments, pairs, strict=True))
         ],
+        "lines": [line.to_json() for line in lines or []],
     }
 
 
 def segment_image(
     gray: np.ndarray, model: GridNet | None, config: SegmentConfig, device: str | torch.device = "cpu"
-) -> tuple[np.ndarray, GridGeometry, np.ndarray, list[Segment], list[list[WidthPair]], dict]:
-    """One image → (probabilities per cell, geometry, mask, segments, pairs, per-image stats)."""
+) -> tuple[np.ndarray, GridGeometry, np.ndarray, list[Segment], list[list[WidthPair]], dict, list[JointLine]]:
+    """One image → (probabilities per cell, geometry, mask, segments, pairs, per-image stats, joint lines)."""
     if model is None:
         # Baseline: the AOI is the whole image; the grid (native cells) just reports where the mask fell.
         cols, rows = (v // STRIDE for v in native_input_px(config.patch_px))
@@ -153,14 +158,15 @@ def segment_image(
         mask = pixel_filter(raw, config.refine)
         probs = geometry.labels_from_mask(mask).astype(np.float32)
         stats = {"otsu_thresholds": thresholds, "crack_px": int(mask.sum())}
+        lines = []
     else:
         probs, geometry = predict_grid(model, gray, config.patch_px, config.batch_size, device,
                                      config.flip_average_above)
-        mask, stats = refine(gray, probs, geometry, config.refine)
+        mask, stats, lines = refine(gray, probs, geometry, config.refine)
     segments = skeleton_segments(mask, config.min_spur_px, config.border_px)
     pairs = width_pairs(gray, mask, segments, config.widths)
     stats.update(segments=len(segments), pairs=sum(len(p) for p in pairs))
-    return probs, geometry, mask, segments, pairs, stats
+    return probs, geometry, mask, segments, pairs, stats, lines
 
 
 def _reused_row(name: str, mask_path: Path, features_path: Path) -> dict:
@@ -223,10 +229,10 @@ def segment_batch(batch: SegmentBatch) -> BatchResult:
                 raise
             result.skipped.append({"image": path.name, "error": str(e)})
             continue
-        probs, geometry, mask, segments, pairs, stats = segment_image(gray, model, config, device)
+        probs, geometry, mask, segments, pairs, stats, lines = segment_image(gray, model, config, device)
         write_mask(outputs[0], mask)
         write_grid(outputs[1], probs)
-        write_features(outputs[2], features_document(path, gray.shape, geometry, model_json, segments, pairs))
+        write_features(outputs[2], features_document(path, gray.shape, geometry, model_json, segments, pairs, lines))
         result.per_image.append({"image": path.name, **stats, "seconds": round(time.monotonic() - t0, 3)})
     return result
 

@@ -112,7 +112,7 @@ def test_refine_end_to_end_drops_a_joint():
     gray[250:253, :] = 0.3  # a joint
     probs = np.zeros((20, 30))
     probs[geometry.labels_from_mask(cv2.dilate((gray < 0.45).astype(np.uint8), np.ones((3, 3))) > 0)] = 0.9
-    mask, stats = refine(gray, probs, geometry, CONFIG)
+    mask, stats, _ = refine(gray, probs, geometry, CONFIG)
     assert stats["aoi_cells"] < probs.astype(bool).sum()  # the joint's cells are gone
     assert not mask[245:258].any()
     crack = gray < 0.45
@@ -180,11 +180,16 @@ def test_joint_filter_can_be_turned_off():
     gray, masks = _joint_scene()
     probs = np.ones((19, 31), np.float32)
     geometry = image_grid(gray.shape[1], gray.shape[0], (gray.shape[1], gray.shape[0]), (31, 19))
-    mask_on, _ = refine(gray, probs, geometry, RefineConfig())
-    mask_off, stats_off = refine(gray, probs, geometry, RefineConfig(joint_run_fraction=None))
+    mask_on, _, lines_on = refine(gray, probs, geometry, RefineConfig())
+    mask_off, stats_off, lines_off = refine(gray, probs, geometry, RefineConfig(joint_run_fraction=None))
     assert stats_off["joint_components_dropped"] == 0
     assert mask_off[198:203].mean() > 0.9       # the joint's band, found by Otsu
     assert not mask_on[198:203].any()          # left out with the filter on
+    # ... and named as a line: one band, its centre on the joint's row 200 across the frame, 9 px thick.
+    assert not lines_off and len(lines_on) == 1
+    centre = lines_on[0].points_px
+    assert np.ptp(centre[:, 0]) > 0.95 * gray.shape[1] and np.all(np.abs(centre[:, 1] - 200.5) < 1.0)
+    assert 4.5 <= lines_on[0].half_width_px <= 8.0
 
 
 def test_a_faint_crack_beside_a_joint_is_found_not_the_grain_around_it():
@@ -262,3 +267,40 @@ def test_an_aoi_along_a_joint_and_down_a_faint_crack_keeps_the_crack():
     assert not (mask & lines).any()
     surface = aoi & ~cv2.dilate(crack, np.ones((9, 9), np.uint8)).astype(bool) & ~lines
     assert (mask & surface).sum() < 0.05 * crack.sum()
+
+
+def test_a_straight_level_crack_over_two_thirds_of_the_frame_is_no_line():
+    """A joint runs through the frame; a straight level crack beside it ends in it.
+
+    A random pier's crack 1.6 mm wide, 15 mm below a joint and over 66 % of the frame: the faint-line
+    evidence, averaged along the line, ran on past its ends to 69 %, the track to the frame's edges,
+    and the crack was taken for a formwork line. Its own evidence covers too little of the frame.
+    """
+    height, width = 600, 1000
+    gray = _grainy_surface(height, width, 4)
+    gray[296:305, :] = 0.3  # the joint, 9 px
+    crack = np.zeros((height, width), np.uint8)
+    x = np.arange(335, width)
+    cv2.polylines(crack, [np.column_stack([x, 318 + 1.5 * np.sin(x / 90.0)]).astype(np.int32)], False, 1, 2)
+    gray[crack > 0] = 0.4
+    lines = joint_lines(gray, CONFIG)
+    assert lines[296:305, 20:980].mean() > 0.95
+    assert lines[crack.astype(bool)].mean() < 0.05
+
+
+def test_a_level_crack_a_joint_width_beside_the_joint_is_kept_its_edge_crumbs_are_not():
+    """What hugs a joint band's blurred edge is the band's; a crack 10 px beyond the joint is a crack.
+
+    With a 10-px halo, a random pier's level crack 10 mm from its joint's edge (1.1 mm GSD) was cut
+    from every view, the must-show case of issue 22 (0.5 mm, 10 mm above a joint).
+    """
+    gray, _ = _joint_scene()
+    lines = joint_lines(gray, RefineConfig())
+    below = np.flatnonzero(lines[:, 400])
+    edge = int(below[below > 200].max())  # the band's last row under the joint
+    crack = np.zeros(gray.shape, bool)
+    crack[214:216, 150:650] = True  # 10 px below the joint's 9-px band
+    crumb = np.zeros(gray.shape, bool)
+    crumb[edge + 1:edge + 3, 100:300] = True
+    kept, dropped = cut_lines(crack | crumb, lines, 0.5)
+    assert kept[crack].all() and not kept[crumb].any() and dropped == 1
