@@ -60,7 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in names if n not in ABLATIONS]
     if unknown:
         parser.error(f"unknown ablation {unknown[0]!r} (known: {', '.join(ABLATIONS)})")
-    seeds = args.seeds or [new_seed() for _ in range(args.scenes)]
+    if args.seeds:
+        seeds = args.seeds
+    elif args.reuse:  # the scenes already in WORK, not new ones
+        seeds = sorted(int(p.name.removeprefix("seed-")) for p in (args.work / "scenes").glob("seed-*"))
+    else:
+        seeds = [new_seed() for _ in range(args.scenes)]
     print("seeds: " + ",".join(str(s) for s in seeds), flush=True)
     options = RandomSceneOptions(scale=args.scale, distractors=not args.no_distractors)
     with tempfile.TemporaryDirectory(prefix="bench_random_") as scratch:
