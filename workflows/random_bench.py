@@ -53,6 +53,7 @@ ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "edge-only widths": {"segmentation": {"widths": {"method": "edge"}}},
     "no 3-D joint filter": {"projection": {"joint_filter": False}},
     "joints without end evidence": {"projection": {"joint_probe_gsd": 0.0}},
+    "joint ends seen to the frame's edge": {"projection": {"joint_frame_margin_px": 0.0}},
     "no image joint-line removal": {"segmentation": {"refine": {"joint_run_fraction": None}}},
     "no straight-line filter": {"segmentation": {"refine": {"line_max_angle_deg": None}}},
     "grid line filter at any length": {"segmentation": {"refine": {"line_min_span": 0.0}}},
