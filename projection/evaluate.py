@@ -11,7 +11,6 @@ Pure computations on the two documents; ``evaluate_files`` adds the file I/O.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ import numpy as np
 
 from core.atomic import write_json_atomic
 from core.documents import read_document
+from geometry.polylines import resample
 
 EVALUATION_SCHEMA = "towerscan.evaluation/1"
 CRACKS_SCHEMA = "towerscan.cracks/1"
@@ -34,13 +34,7 @@ class Polyline:
 
     def resampled(self, spacing_m: float) -> Polyline:
         """Points every ``spacing_m`` along the polyline (widths interpolated), both ends kept."""
-        steps = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        arc = np.concatenate([[0.0], np.cumsum(steps)])
-        if arc[-1] == 0:
-            return self
-        stations = np.linspace(0.0, arc[-1], max(2, math.ceil(arc[-1] / spacing_m) + 1))
-        points = np.stack([np.interp(stations, arc, self.points[:, k]) for k in range(3)], axis=1)
-        return Polyline(points, np.interp(stations, arc, self.widths_mm))
+        return Polyline(*resample(self.points, self.widths_mm, spacing_m))
 
     @property
     def length_m(self) -> float:

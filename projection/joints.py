@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry.chart import BoxChart
+from geometry.polylines import resample
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import box_face_index, radius_at
 from projection.design import edge_distance_m
@@ -52,10 +53,6 @@ class JointFilter:
     pier's joint, corner to corner across its north face, was reported as a 1.26 m crack)."""
 
 
-LINE_EDGE_PX = 3.0
-"""A line band's blurred edge beyond its half-width, as the segmentation cuts it (``refine.LINE_EDGE_PX``)."""
-
-
 @dataclass(frozen=True)
 class ImageLines:
     """The joint and formwork lines the segmentation cut out of one image (``lines`` of ``features.json``)."""
@@ -63,7 +60,7 @@ class ImageLines:
     points_px: np.ndarray
     """(n, 2) centre points every pixel along the lines."""
     reach_px: np.ndarray
-    """(n,) how far from each centre point the band and its blurred edge reach."""
+    """(n,) how far from each centre point the band and its blurred edge reach (the segmentation's ``reach_px``)."""
 
     @classmethod
     def from_features(cls, document: dict) -> ImageLines:
@@ -71,11 +68,9 @@ class ImageLines:
         points, reach = [np.zeros((0, 2))], [np.zeros(0)]
         for line in document.get("lines", []):
             centre = np.asarray(line["points_px"], dtype=float).reshape(-1, 2)
-            steps = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-            along = np.concatenate([[0.0], np.cumsum(steps)])
-            every = np.linspace(0.0, along[-1], max(2, int(np.ceil(along[-1])) + 1))
-            points.append(np.stack([np.interp(every, along, centre[:, 0]), np.interp(every, along, centre[:, 1])], 1))
-            reach.append(np.full(len(every), float(line["half_width_px"]) + LINE_EDGE_PX))
+            every, line_reach = resample(centre, np.full(len(centre), float(line["reach_px"])), 1.0)
+            points.append(every)
+            reach.append(line_reach)
         return cls(np.concatenate(points), np.concatenate(reach))
 
     def cover(self, xy: np.ndarray) -> np.ndarray:
@@ -163,11 +158,7 @@ def ends_in_view(points: np.ndarray, views: dict[str, PosedCamera], caster: Mesh
         return False
     probes = _probes(np.asarray(points, dtype=float), limits.probe_m, structure, limits.edge_band_m)
     for name, view in views.items():
-        xy, inside = view.in_frame(probes)
-        margin, (width, height) = limits.frame_margin_px, view.size
-        with np.errstate(invalid="ignore"):
-            inside &= ((xy[:, 0] >= margin) & (xy[:, 0] < width - margin)
-                       & (xy[:, 1] >= margin) & (xy[:, 1] < height - margin))
+        xy, inside = view.in_frame(probes, limits.frame_margin_px)
         if lines is not None and name in lines:
             inside[inside] &= ~lines[name].cover(xy[inside])
         if not inside.any():

@@ -400,13 +400,14 @@ class PosedCamera:
         cam += self.cam_from_world[:, 3]
         return self.camera.img_from_cam(cam), cam[:, 2]
 
-    def in_frame(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def in_frame(self, points: np.ndarray, margin_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (n, 2) of world ``points`` and (n,) True where they fall in front of the camera, inside
-        the image (pixel centres' half-open range [0, size))."""
+        the image (pixel centres' half-open range [0, size)) and at least ``margin_px`` from its edges."""
         xy, depth = self.project(points)
         width, height = self.size
+        low, x_end, y_end = margin_px, width - margin_px, height - margin_px
         with np.errstate(invalid="ignore"):
-            inside = (depth > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
+            inside = (depth > 0) & (xy[:, 0] >= low) & (xy[:, 0] < x_end) & (xy[:, 1] >= low) & (xy[:, 1] < y_end)
         return xy, inside
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from core.errors import UserError
+from geometry.polylines import resample
 from segmentation.data import read_yolo_boxes
 from segmentation.io import read_grid
 from segmentation.tiling import GridGeometry
@@ -171,11 +172,9 @@ def true_widths_at(points_px: np.ndarray, lines: list[dict], max_distance_px: fl
             samples.append(xy)
             widths.append(w)
             continue
-        seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-        s = np.r_[0.0, np.cumsum(seg)]
-        t = np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / LINE_STEP_PX)) + 1))
-        samples.append(np.stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])], axis=1))
-        widths.append(np.interp(t, s, w))
+        along, along_widths = resample(xy, w, LINE_STEP_PX)
+        samples.append(along)
+        widths.append(along_widths)
     out = np.full(len(points_px), np.nan)
     if not samples or not len(points_px):
         return out

@@ -532,9 +532,10 @@ class JointLine:
     half_width_px: float
 
     def to_json(self) -> dict:
-        """The ``lines`` entry of ``features.json``."""
+        """The ``lines`` entry of ``features.json``: the centre and how far the band and its blurred edge
+        (``LINE_EDGE_PX``, never crack pixels) reach from it."""
         return {"points_px": [[round(float(x), 2), round(float(y), 2)] for x, y in self.points_px],
-                "half_width_px": round(self.half_width_px, 2)}
+                "reach_px": round(self.half_width_px + LINE_EDGE_PX, 2)}
 
 
 def line_centres(lines: np.ndarray) -> list[JointLine]:
@@ -546,11 +547,10 @@ def line_centres(lines: np.ndarray) -> list[JointLine]:
         x, y, w, h = stats[k, :4]
         rows, cols = np.nonzero(labels[y:y + h, x:x + w] == k)
         along, across = (cols, rows) if w >= h else (rows, cols)
-        steps = np.arange(0, along.max() + 1, LINE_SAMPLE_PX)
-        centres = [(float(a), float(across[along == a].mean())) for a in steps if np.any(along == a)]
-        if not centres:
-            continue
-        points = np.array(centres) + 0.5
+        counts, sums = np.bincount(along), np.bincount(along, weights=across)
+        steps = np.arange(0, len(counts), LINE_SAMPLE_PX)
+        steps = steps[counts[steps] > 0]
+        points = np.stack([steps, sums[steps] / counts[steps]], axis=1) + 0.5
         points = points + [x, y] if w >= h else points[:, ::-1] + [x, y]
         half = 0.5 * len(rows) / max(float(np.ptp(along)) + 1.0, 1.0)
         out.append(JointLine(points, half))
