@@ -126,8 +126,11 @@ def test_segment_on_a_workspace_honours_its_flags(tiny_workspace, tmp_path):
 
     cnn = segment("--mode", "cnn", "--flip-average-above", "off")
     assert cnn["mode"] == "cnn" and cnn["config"]["flip_average_above"] is None
+    written = stats_path.stat().st_ino  # each run writes stats.json anew (atomically: a new file)
     assert segment() == cnn  # the workspace's job now holds those options: up to date, not rerun
-    assert segment("--overwrite")["timings_s"] != cnn["timings_s"]  # rerun on request
+    assert stats_path.stat().st_ino == written
+    # Rerun on request. Its timings told it apart before, until two runs took the same 1.552 s.
+    assert segment("--overwrite")["mode"] == "cnn" and stats_path.stat().st_ino != written
     assert segment("--mode", "otsu")["mode"] == "otsu"
     result = towerscan("segment", str(work), "-w", str(work))
     assert result.returncode == 2 and "not both" in result.stderr
