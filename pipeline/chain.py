@@ -14,7 +14,9 @@ from core.workspace import FRAME_IMAGES, SELECTED_CSV, SFM_MODEL, StageName, Wor
 from pipeline.job import JobSpec, load_job
 from pipeline.runner import run_job
 from pipeline.stages import Stage, StageContext, register
-from projection.stage import ProjectionOptions, mesh_file, project_cracks
+from projection.edits import apply_review_edits
+from projection.raycast import PosedCamera
+from projection.stage import ProjectionOptions, load_views, mesh_file, project_cracks
 from reconstruction.dense_stage import DenseOptions, MeshOptions, dense_stage, mesh_stage
 from reconstruction.frames import FramesOptions, read_selected
 from reconstruction.stage import SfmStageOptions, map_frames, select_frames
@@ -67,8 +69,15 @@ def report_job(job: JobSpec) -> ReportJob:
                      image_dirs=tuple(job.inputs.image_dirs()), flight_log=job.inputs.flight_log)
 
 
+def report_views(workspace: Workspace) -> dict[str, PosedCamera] | None:
+    """The registered cameras the report textures model.glb from: the sfm model, where there is one."""
+    model_dir = workspace.stage(StageName.SFM).root / SFM_MODEL
+    return load_views(model_dir) if model_dir.is_dir() else None
+
+
 def _report(ctx: StageContext) -> list[Path]:
-    return report(ctx.workspace.root, report_job(ctx.job), ctx.options, out_dir=ctx.out_dir, atomic=False)
+    return report(ctx.workspace.root, report_job(ctx.job), ctx.options, out_dir=ctx.out_dir, atomic=False,
+                  views=report_views(ctx.workspace), edit_cracks=apply_review_edits)
 
 
 STAGES: dict[str, Stage] = {stage.name: stage for stage in (

@@ -1,4 +1,5 @@
-"""The stage commands on a workspace that need no job file of their own: ``reconstruct`` and ``report``."""
+"""The stage commands on a workspace that need no job file of their own: ``reconstruct`` and ``report``, and
+the report's inputs as the review page reads them."""
 
 from __future__ import annotations
 
@@ -10,9 +11,11 @@ from pydantic import ValidationError
 
 from core.errors import UserError
 from core.workspace import StageName, Workspace
-from pipeline.chain import STAGES, report_job
+from pipeline.chain import STAGES, report_job, report_views
 from pipeline.job import JobSpec, load_job
 from pipeline.runner import run_job, stage_options
+from projection.edits import apply_review_edits
+from reports.inputs import ReportInputs, load_inputs
 from reports.stage import ReportOptions, report
 
 RECONSTRUCTION_STAGES = (StageName.FRAMES, StageName.SFM, StageName.DENSE, StageName.MESH)
@@ -47,6 +50,15 @@ def reconstruct(images: Path | list[Path], workspace_dir: Path, structure: dict 
     return run_job(job, Workspace(Path(workspace_dir)), until=until or RECONSTRUCTION_STAGES[-1])
 
 
+def _report_job_and_options(workspace: Workspace, job: JobSpec | None,
+                             options: ReportOptions | None) -> tuple[JobSpec | None, ReportOptions]:
+    if job is None and workspace.job_yaml.is_file():
+        job = load_job(workspace.job_yaml)
+    if options is None:
+        options = stage_options(job, STAGES[StageName.REPORT]) if job is not None else ReportOptions()
+    return job, options
+
+
 def report_workspace(workspace_dir: Path, out_dir: Path | None = None, job: JobSpec | None = None,
                      options: ReportOptions | None = None) -> list[Path]:
     """``towerscan report -w WORK/``: the report of a workspace; return the paths written.
@@ -55,8 +67,15 @@ def report_workspace(workspace_dir: Path, out_dir: Path | None = None, job: JobS
     ``job`` to ``WORK/job.yaml`` (none: the report says so); ``options`` to the job's ``stages.report``.
     """
     workspace = Workspace(Path(workspace_dir))
-    if job is None and workspace.job_yaml.is_file():
-        job = load_job(workspace.job_yaml)
-    if options is None:
-        options = stage_options(job, STAGES[StageName.REPORT]) if job is not None else ReportOptions()
-    return report(workspace.root, report_job(job) if job is not None else None, options, out_dir=out_dir)
+    job, options = _report_job_and_options(workspace, job, options)
+    return report(workspace.root, report_job(job) if job is not None else None, options, out_dir=out_dir,
+                  views=report_views(workspace), edit_cracks=apply_review_edits)
+
+
+def review_inputs(workspace_dir: Path) -> ReportInputs:
+    """What the report of a workspace would read now, the review's edits applied (the review page's data)."""
+    workspace = Workspace(Path(workspace_dir))
+    job, options = _report_job_and_options(workspace, None, None)
+    plan = options.plan if options.plan is None or options.plan.is_absolute() else workspace.root / options.plan
+    return load_inputs(workspace.root, job=report_job(job) if job is not None else None, plan_path=plan,
+                       edit_cracks=apply_review_edits)

@@ -33,7 +33,7 @@ from flightplan.plan import Plan
 from flightplan.plot import UNROLL, coverage_grid
 from geometry.specs import BoxSpec
 from geometry.structures import RoundSpec, face_direction, face_normal, face_point, face_width_m
-from reports.rating import WidthClass, crack_class
+from reports.rating import WidthClass, crack_class, uniform_width_mm
 
 MAX_LABELLED = 60
 """Crack ids are written on the map up to this many cracks (beyond, the table locates them)."""
@@ -186,8 +186,9 @@ def draw_elevation_map(ax: Axes, cracks: list[dict[str, Any]], classes: list[Wid
     artists: dict[str, LineCollection] = {}
     for crack in cracks:
         segments, widths = crack_segments(crack, frame)
-        if crack.get("below_resolution"):  # no trustworthy width along it: its (conservative) class throughout
-            widths = [crack_class(crack, classes, gsd_mm).lower_mm or 0.0] * len(widths)
+        uniform = uniform_width_mm(crack, classes, gsd_mm)
+        if uniform is not None:  # no trustworthy width along it, or the inspector's class: that class throughout
+            widths = [uniform] * len(widths)
         number = crack_class(crack, classes, gsd_mm).number
         collection = LineCollection(segments, cmap=cmap, norm=norm, linewidths=0.9 + 0.45 * number,
                                     capstyle="round", joinstyle="round", zorder=4)

@@ -1,10 +1,11 @@
 """``cracks.csv`` (one row per reported crack) and ``cracks.geojson`` (WGS84 lines and points).
 
 Both list the cracks the report shows (review rejections left out), most severe first, with
-the numbers as cracks.json gives them plus the class of the condition rating and the
-reviewer's note. GeoJSON (RFC 7946) positions are [lon, lat, ellipsoidal height]; each crack
-is a ``MultiLineString`` (main path, then branches) and a ``Point`` at its middle vertex, so
-a GIS can label or cluster them.
+the numbers as cracks.json gives them plus the class of the condition rating (the inspector's
+where the review gives one), the reviewer's decision (accept, unsure; empty: none) and note.
+GeoJSON (RFC 7946) positions are [lon, lat, ellipsoidal height]; each crack is a
+``MultiLineString`` (main path, then branches) and a ``Point`` at its middle vertex, so a GIS
+can label or cluster them.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from reports.review import Review
 
 CSV_COLUMNS = ("id", "class", "length_mm", "max_width_mm", "mean_width_mm", "median_width_mm", "p95_width_mm",
                "width_uncertainty_mm", "below_resolution", "area_mm2", "orientation", "azimuth_deg", "face", "u_m",
-               "height_m", "images", "confidence", "lat", "lon", "alt_m", "note")
+               "height_m", "images", "confidence", "lat", "lon", "alt_m", "review", "note")
 
 
 def _properties(crack: dict[str, Any], classes: list[WidthClass], gsd_mm: float | None,
@@ -38,6 +39,7 @@ def _properties(crack: dict[str, Any], classes: list[WidthClass], gsd_mm: float 
         **{key: location.get(key) for key in ("azimuth_deg", "face", "u_m", "height_m")},
         "images": list(crack.get("images", [])),
         "confidence": crack.get("confidence"),
+        "review": review.decision(crack["id"]),
         "note": review.note(crack["id"]),
     }
 

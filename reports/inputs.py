@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -40,6 +41,12 @@ MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl", ".glb")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
 log = logging.getLogger("towerscan.report")
+
+CrackEditor = Callable[[dict[str, Any], Any, Any], dict[str, Any]]
+"""Applies a review's edits (merges, splits) to a cracks document: ``(cracks_doc, review_spec, structure)``
+→ the edited document. The pipeline passes projection's; reports measure nothing themselves. :func:`load_inputs`
+passes a spec with one edit at a time, so that an error (a :class:`UserError` ``review.yaml: <edit>: <problem>``)
+gets the edit's line."""
 
 
 def read_cracks(path: Path) -> dict[str, Any]:
@@ -159,8 +166,15 @@ class ReportInputs:
 
     @property
     def cracks(self) -> list[dict[str, Any]]:
-        """The cracks the report shows: all but those the review rejected."""
-        return [c for c in self.all_cracks if not self.review.is_rejected(c["id"])]
+        """The cracks the report shows: all but those the review rejected; a crack the inspector classed is a
+        copy with ``review_class``, the class number :func:`reports.rating.crack_class` takes."""
+        shown = []
+        for crack in self.all_cracks:
+            if self.review.is_rejected(crack["id"]):
+                continue
+            reviewed = self.review.reviewed_class(crack["id"])
+            shown.append(crack if reviewed is None else {**crack, "review_class": reviewed[0]})
+        return shown
 
     @property
     def rejected(self) -> list[tuple[dict[str, Any], str | None]]:
@@ -226,13 +240,40 @@ def _default_plan(workspace: Workspace) -> Path | None:
     return None
 
 
+def _edited(cracks_doc: dict[str, Any], review: Review, structure: RoundSpec | BoxSpec | None,
+            edit_cracks: CrackEditor | None) -> dict[str, Any]:
+    """``cracks_doc`` with the review's edits applied, one at a time so that an error names its edit's line."""
+    if not review.spec.edits:
+        return cracks_doc
+    if edit_cracks is None:
+        raise UserError(f"{review.where('edits')}: edits: this report is made without projection's crack editor, "
+                        f"which measures merges and splits; make it with 'towerscan report'")
+    for number, edit in enumerate(review.spec.edits):
+        try:
+            cracks_doc = edit_cracks(cracks_doc, review.spec.model_copy(update={"edits": [edit]}), structure)
+        except UserError as err:  # "review.yaml: <edit>: <problem>": the file's name becomes its path and line
+            problem = str(err).removeprefix(f"{review.path.name}: ") if review.path else str(err)
+            raise UserError(f"{review.where('edits', number)}: edits: {problem}") from err
+    return cracks_doc
+
+
+def _check_classes(review: Review, count: int) -> None:
+    """The inspector's classes must be classes of the job (1 to ``count``)."""
+    for crack_id, reviewed in review.spec.classes.items():
+        if reviewed.number > count:
+            raise UserError(f"{review.where('classes', crack_id)}: classes: {crack_id}: class {reviewed.number} "
+                            f"is not one of the job's classes (1 to {count})")
+
+
 def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Path | None = None,
-                previous_path: Path | None = None) -> ReportInputs:
+                previous_path: Path | None = None, edit_cracks: CrackEditor | None = None) -> ReportInputs:
     """Load a workspace's report inputs.
 
     ``job``: what the job says (the pipeline reads the workspace's ``job.yaml`` for it; None: no job);
     ``plan_path`` defaults to ``plan.json`` or ``plan/plan.json`` in the workspace; ``previous_path``
-    to the job's ``report.previous``.
+    to the job's ``report.previous``. ``edit_cracks`` applies ``review.yaml``'s merges and splits to
+    cracks.json (:attr:`ReportInputs.cracks_doc` is the edited document) before its other ids are checked
+    against the edited ids; a review with edits needs it.
     """
     workspace = Workspace(Path(workspace_dir))
     cracks_path = workspace.cracks_json
@@ -246,8 +287,7 @@ def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Pa
                        "classes apply")
 
     review_path = workspace.review_yaml
-    review = (load_review(review_path, {c["id"] for c in cracks_doc["cracks"]}) if review_path.is_file()
-              else Review())
+    review = load_review(review_path) if review_path.is_file() else Review()
 
     inputs = ReportInputs(workspace=workspace, cracks_path=cracks_path, cracks_doc=cracks_doc, review=review,
                           job=job, missing=missing)
@@ -256,6 +296,9 @@ def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Pa
         inputs.plan = read_plan(plan_path)
     else:
         missing.append("plan.json: no flight plan; flight figures and planned coverage are not shown")
+    inputs.cracks_doc = _edited(cracks_doc, review, inputs.structure, edit_cracks)
+    review.check_ids({c["id"] for c in inputs.all_cracks})
+    _check_classes(review, len(inputs.report_spec.width_classes_mm) + 1)
 
     for stage in (StageName.SFM, StageName.MESH, StageName.SEGMENTATION, StageName.PROJECTION):
         path = workspace.stage(stage).stats

@@ -50,6 +50,7 @@ from reports.compare import Change, counts
 from reports.details import crack_crops, width_plot
 from reports.inputs import ReportInputs
 from reports.rating import WidthClass, crack_class, fmt_length, fmt_mm, fmt_width, resolution_statement
+from reports.review import ReviewEdit
 
 FONT_DIR = Path("/usr/share/fonts/truetype/dejavu")
 PAGE_W, PAGE_H = A4
@@ -241,6 +242,35 @@ def _worst(content: ReportContent) -> WidthClass | None:
     return max((crack_class(c, content.classes, gsd) for c in content.cracks), key=lambda c: c.number, default=None)
 
 
+DECISION_WORDS = {"accept": "accepted", "unsure": "unsure, to be checked on site", "reject": "rejected"}
+"""The inspector's decisions as printed (``reports.review.Decision``)."""
+
+
+def _inspector_class(content: ReportContent, crack_id: str) -> str | None:
+    """The inspector's class of a crack as printed, with the measured one and the reason; None: not classed."""
+    inputs = content.inputs
+    reviewed = inputs.review.reviewed_class(crack_id)
+    if reviewed is None:
+        return None
+    number, reason = reviewed
+    cls = next((c for c in content.classes if c.number == number), None)
+    # all_cracks are cracks.json's records, without the review's class: their class is the measured one.
+    measured = crack_class(next(c for c in inputs.all_cracks if c["id"] == crack_id), content.classes, inputs.gsd_mm)
+    name = f"class {number}" + (f" ({cls.name})" if cls is not None else " (not applied: the model is not metric)")
+    return f"{name}, measured class {measured.number}: {reason or DASH}"
+
+
+def _review_line(content: ReportContent, crack_id: str) -> str | None:
+    """The inspector's decision and class of a crack in one line, for its detail block; None: neither."""
+    review = content.inputs.review
+    decision = review.decision(crack_id)
+    inspector_class = _inspector_class(content, crack_id)
+    parts = [DECISION_WORDS[decision]] if decision else []
+    if inspector_class:
+        parts.append(f"inspector's {inspector_class}")
+    return f"Inspector's review: {'; '.join(parts)}." if parts else None
+
+
 def _resolution(content: ReportContent) -> str:
     """:func:`reports.rating.resolution_statement` for this job: its floor and GSD, its standoff where planned."""
     inputs = content.inputs
@@ -345,10 +375,14 @@ def _crack_table(content: ReportContent, s: _Styles) -> list[Flowable]:
     rows = [["ID", "Class", "Location", "Length (mm)", "Max. width (mm)", "Mean width (mm)", "Orien\u00adtation",
              "Images", "Conf."]]
     style = []
+    review = content.inputs.review
     for index, crack in enumerate(content.cracks, start=1):
         cls = crack_class(crack, content.classes, gsd)
         images = crack.get("images", [])
-        rows.append([crack["id"], str(cls.number), location_text(crack), f"{float(crack['length_mm']):.0f}",
+        decision = review.decision(crack["id"])
+        rows.append([f"{crack['id']} {decision}" if decision else crack["id"],
+                     f"{cls.number}*" if "review_class" in crack else str(cls.number), location_text(crack),
+                     f"{float(crack['length_mm']):.0f}",
                      fmt_width(crack, "max_width_mm", gsd).removesuffix(" mm"),
                      fmt_width(crack, "mean_width_mm", gsd).removesuffix(" mm"), crack["orientation"],
                      str(len(images)), fmt_mm(crack.get("confidence"))])
@@ -357,7 +391,8 @@ def _crack_table(content: ReportContent, s: _Styles) -> list[Flowable]:
     story.append(_grid(rows, [*widths, TEXT_W - sum(widths)], s, extra=style))
     story.append(_p("Widths are given with their uncertainty (\u00b1, one standard deviation as projection reports "
                     "it). Location: azimuth clockwise from north, or face and distance from its left edge seen "
-                    "from outside; h is the height above the base.", s.caption))
+                    "from outside; h is the height above the base. Accept, unsure: the inspector's decision; "
+                    "class*: the inspector's class, with the reason under Inspector's review.", s.caption))
     return story
 
 
@@ -377,11 +412,28 @@ def _review(content: ReportContent, s: _Styles) -> list[Flowable]:
             rows.append([crack["id"], location_text(crack), f"{float(crack['length_mm']):.0f}",
                          fmt_width(crack, "max_width_mm", inputs.gsd_mm).removesuffix(" mm"), reason or "\u2013"])
         story.append(_grid(rows, [20 * mm, 40 * mm, 20 * mm, 28 * mm, TEXT_W - 108 * mm], s))
-    notes = [(cid, note) for cid, note in spec.notes.items() if not inputs.review.is_rejected(cid)]
-    if notes:
-        story.append(_p("Notes", s.h2))
-        story.append(_grid([["ID", "Note"], *[[cid, note] for cid, note in notes]], [20 * mm, TEXT_W - 20 * mm], s))
+    if spec.edits:
+        story.append(_p("Edits (applied first, in order; the merged and split cracks are measured anew):", s.h2))
+        story += [_p(f"\u2022 {_edit_text(edit)}", s.small) for edit in spec.edits]
+    reviewed = [c["id"] for c in content.cracks
+                if inputs.review.decision(c["id"]) or c["id"] in spec.notes or c["id"] in spec.classes]
+    if reviewed:
+        story.append(_p("Decisions, classes and notes", s.h2))
+        rows = [["ID", "Decision", "Inspector's class", "Note"]]
+        for crack_id in reviewed:
+            decision = inputs.review.decision(crack_id)
+            rows.append([crack_id, DECISION_WORDS[decision] if decision else DASH,
+                         _inspector_class(content, crack_id) or DASH, spec.notes.get(crack_id) or DASH])
+        story.append(_grid(rows, [20 * mm, 28 * mm, 60 * mm, TEXT_W - 108 * mm], s))
     return story
+
+
+def _edit_text(edit: ReviewEdit) -> str:
+    """An edit of the review as printed: what it did and the ids it made."""
+    if edit.merge is not None:
+        return f"{edit.describe()} \u2192 {edit.merge[0]}"
+    x, y, z = edit.at_m
+    return f"{edit.describe()} at ({x:.2f}, {y:.2f}, {z:.2f}) m \u2192 {edit.split}.1, {edit.split}.2"
 
 
 def _signed(value: float | None, decimals: int) -> str:
@@ -420,6 +472,9 @@ def _detail_block(content: ReportContent, crack: dict[str, Any], s: _Styles) -> 
              f"{': ' + ', '.join(crack['images']) if crack.get('images') else ''}.")
     parts: list[Flowable] = [_p(f"{crack['id']} \u2013 class {cls.number} ({cls.name}, {cls.label})", s.h2),
                              _p(facts, s.small)]
+    review_line = _review_line(content, crack["id"])
+    if review_line:
+        parts.append(_p(review_line, s.small))
     note = inputs.review.note(crack["id"])
     if note:
         parts.append(_p(f"Inspector's note: {note}", s.small))

@@ -151,8 +151,19 @@ def classify(width_mm: float, classes: list[WidthClass]) -> WidthClass:
 
 
 def crack_class(crack: dict[str, Any], classes: list[WidthClass], gsd_mm: float | None) -> WidthClass:
-    """The class of one crack (``crack`` is a cracks.json entry)."""
-    return classify(rated_width_mm(crack, gsd_mm), classes)
+    """The class of one crack (``crack`` is a cracks.json entry): the inspector's where the review gives one
+    (``review_class``, set by ``ReportInputs.cracks``), else that of its rated width."""
+    reviewed = next((c for c in classes if c.number == crack.get("review_class")), None)
+    # A job that is not metric has no numbered classes to take the inspector's from: it stays unrated.
+    return reviewed if reviewed is not None else classify(rated_width_mm(crack, gsd_mm), classes)
+
+
+def uniform_width_mm(crack: dict[str, Any], classes: list[WidthClass], gsd_mm: float | None) -> float | None:
+    """The one width to colour a crack by along its whole length where its class is not read off the widths
+    along it (below resolution, or the inspector's class): its class's lower bound; else None."""
+    if crack.get("below_resolution") or crack.get("review_class") is not None:
+        return crack_class(crack, classes, gsd_mm).lower_mm or 0.0
+    return None
 
 
 def severity_key(crack: dict[str, Any], classes: list[WidthClass], gsd_mm: float | None) -> tuple:

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from core.atomic import atomic_dir, write_bytes_atomic
@@ -21,11 +22,12 @@ from reports.compare import Tolerances, compare
 from reports.elevation import elevation_figure, mesh_coverage, plan_coverage, surface_map
 from reports.exports import write_csv, write_geojson
 from reports.glb import glb_bytes
-from reports.inputs import ReportInputs, load_inputs
+from reports.inputs import CrackEditor, ReportInputs, load_inputs
 from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
 from reports.rating import severity_key, unrated_classes, width_classes
 from reports.spec import ReportJob
+from reports.texture import View, texture_mesh
 from reports.views3d import views_figure
 
 log = logging.getLogger("towerscan.report")
@@ -45,6 +47,10 @@ class ReportOptions(BaseModel):
     """The mesh in model.glb is decimated to this many triangles (a browser opens ~200 k easily)."""
     crack_tube_radius_mm: Annotated[float, Field(gt=0)] = 10.0
     """Least radius of a crack's tube in model.glb, so that fine cracks are visible."""
+    texture: bool = True
+    """Photo-texture model.glb's mesh from the registered images (else it keeps vertex colours or grey)."""
+    texture_max_px: Annotated[int, Field(ge=64, le=16384)] = 8192
+    """Largest side of the texture atlas: texels are about the GSD, coarser where the atlas would exceed it."""
     crops_per_crack: Annotated[int, Field(ge=0)] = 2
     """Image crops in each crack's detail block."""
     figure_dpi: Annotated[int, Field(ge=50, le=600)] = 170
@@ -72,8 +78,12 @@ def _timed(label: str, timings: dict[str, float], start: float) -> float:
     return now
 
 
-def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) -> list[Path]:
-    """Write the four report files of ``inputs`` into ``out_dir``; return their paths."""
+def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions,
+                 views: dict[str, View] | None = None) -> list[Path]:
+    """Write the four report files of ``inputs`` into ``out_dir``; return their paths.
+
+    ``views``: the registered cameras by image name (the sfm model), from which model.glb's mesh is textured.
+    """
     timings: dict[str, float] = {}
     start = time.perf_counter()
     classes = width_classes(inputs.report_spec.width_classes_mm) if inputs.metric else unrated_classes()
@@ -109,10 +119,19 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) ->
     start = _timed("pdf", timings, start)
 
     small = decimate(mesh, options.glb_max_triangles) if mesh is not None else None
-    colours = vertex_colours(small) if small is not None else None
+    start = _timed("decimate", timings, start)
+    texture = None
+    if small is not None and options.texture and views:
+        texture = texture_mesh(small.vertices, small.faces, small.vertex_normals, views, inputs.image_path, gsd,
+                               options.texture_max_px)
+        if texture is None:
+            inputs.missing.append("texture: none of the registered images was found; model.glb is not textured")
+        start = _timed("texture", timings, start)
+    colours = vertex_colours(small) if small is not None and texture is None else None
+    centres = np.array([view.centre for view in views.values()]) if views else None
     written.append(write_bytes_atomic(out_dir / "model.glb", glb_bytes(
         small, cracks, classes, gsd, inputs.origin, dict(inputs.review.spec.notes), options.crack_tube_radius_mm,
-        colours)))
+        colours, texture, centres)))
     start = _timed("glb", timings, start)
     written.append(write_csv(out_dir / "cracks.csv", cracks, classes, gsd, inputs.review, inputs.origin))
     if inputs.origin is not None:
@@ -124,17 +143,20 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions) ->
 
 
 def report(workspace_dir: Path, job: ReportJob | None, options: ReportOptions, out_dir: Path | None = None,
-           atomic: bool = True) -> list[Path]:
+           atomic: bool = True, views: dict[str, View] | None = None,
+           edit_cracks: CrackEditor | None = None) -> list[Path]:
     """Write the report of a workspace into ``out_dir`` (default ``WORK/report/``); return the paths written.
 
     ``atomic``: the folder is replaced whole (never left half-written); the runner, which writes into a
-    temporary folder of its own, passes False.
+    temporary folder of its own, passes False. ``views``: see :func:`write_report`; ``edit_cracks``: applies
+    the review's merges and splits (see :func:`reports.inputs.load_inputs`).
     """
     workspace = Workspace(Path(workspace_dir))
     out_dir = Path(out_dir) if out_dir is not None else workspace.stage_dir(StageName.REPORT)
-    inputs = load_inputs(workspace.root, job=job, plan_path=_resolve(options.plan, workspace.root))
+    inputs = load_inputs(workspace.root, job=job, plan_path=_resolve(options.plan, workspace.root),
+                         edit_cracks=edit_cracks)
     if not atomic:
-        return write_report(inputs, out_dir, options)
+        return write_report(inputs, out_dir, options, views)
     with atomic_dir(out_dir) as tmp:
-        written = write_report(inputs, tmp, options)
+        written = write_report(inputs, tmp, options, views)
     return [out_dir / path.name for path in written]

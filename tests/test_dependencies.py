@@ -115,12 +115,23 @@ def third_party_imports(files: list[Path]) -> list[Import]:
     return [i for file in files for i in imports_in(file.read_text(encoding="utf-8"), file) if i.module not in ours]
 
 
+def providers() -> dict[str, list[str]]:
+    """Top-level module → distributions, as ``packages_distributions`` gives it, plus the top-level extension
+    modules that it leaves out (in 3.11 it infers names from ``.py`` files only: xatlas ships one ``.so``)."""
+    found = {name: list(dists) for name, dists in metadata.packages_distributions().items()}
+    for distribution in metadata.distributions():
+        for file in distribution.files or ():
+            if len(file.parts) == 1 and file.suffix in (".so", ".pyd"):
+                found.setdefault(file.name.split(".")[0], []).append(distribution.metadata["Name"])
+    return found
+
+
 def undeclared(imports: list[Import], allowed: set[str], lazy_allowed: set[str]) -> list[str]:
     """One line per import that no allowed distribution provides."""
-    providers = metadata.packages_distributions()
+    providers_of = providers()
     problems = []
     for item in imports:
-        dists = {_normalise(d) for d in providers.get(item.module, [])}
+        dists = {_normalise(d) for d in providers_of.get(item.module, [])}
         permitted = lazy_allowed if item.lazy else allowed
         if not dists & permitted:
             where = f"{item.file.relative_to(ROOT)}:{item.line}"
