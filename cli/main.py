@@ -195,6 +195,28 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_review(args: argparse.Namespace) -> int:
+    """Serve the review page of a workspace: the model, the cracks, and a decision on each into review.yaml."""
+    from webreview.server import review_server
+
+    server = review_server(Path(args.workspace), args.host, args.port)
+    print(f"review: {server.url}", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        print("review: stopped; the decisions are in", server.session.workspace.review_yaml)
+    finally:
+        server.server_close()
+    return 0
+
+
+def _review_args(p: argparse.ArgumentParser) -> None:
+    _workspace_args(p)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0: any free port)")
+
+
 def cmd_batch(args: argparse.Namespace) -> int:
     """Run many jobs, each in BATCH/<job name>/, and summarise them."""
     from workflows.batch import run_batch, summary_rows
@@ -377,6 +399,7 @@ COMMANDS: list[Command] = [
     ("project", cmd_project, _workspace_args),
     ("evaluate", cmd_evaluate, _evaluate_args),
     ("report", cmd_report, _workspace_args),
+    ("review", cmd_review, _review_args),
     ("batch", cmd_batch, _batch_args),
     ("demo", cmd_demo, _demo_args),
     ("random-scene", cmd_random_scene, _random_scene_args),

@@ -18,9 +18,11 @@ if [ -z "${VIRTUAL_ENV:-}" ]; then
   fi
 fi
 
-# Debian packages: libusb (open3d's import), poppler-utils (pdftoppm: the report's page checks), Node.js and
-# npm (the Khronos glTF Validator that checks model.glb), python3-venv where this Python cannot make a venv.
-packages=(libusb-1.0-0 poppler-utils)
+# Debian packages: libusb (open3d's import), poppler-utils (pdftoppm: the report's page checks), Chromium (the
+# review page's browser tests drive it through Playwright, whose own browser download is not used), Node.js and
+# npm (the Khronos glTF Validator that checks model.glb; three.js for the review page), python3-venv where this
+# Python cannot make a venv.
+packages=(libusb-1.0-0 poppler-utils chromium)
 command -v npm >/dev/null 2>&1 || packages+=(nodejs npm)
 if [ -z "${VIRTUAL_ENV:-}" ] && [ ! -x .venv/bin/python ] && ! "$base_python" -c 'import ensurepip' 2>/dev/null; then
   packages+=(python3-venv)
@@ -46,6 +48,8 @@ fi
 
 # The Khronos glTF Validator checks the report's GLB (tests/test_report_glb.py looks in tools/).
 npm install --silent --no-audit --no-fund --prefix tools gltf-validator@2.0.0-dev.3.10 >/dev/null
+# three.js for the review page (`towerscan review`), served from webreview/web/node_modules, pinned there.
+npm install --silent --no-audit --no-fund --prefix webreview/web >/dev/null
 
 if [ -z "${VIRTUAL_ENV:-}" ]; then
   bin_dir=/usr/local/bin
