@@ -19,7 +19,8 @@ Steps (:func:`texture_mesh`):
    seams included, so view changes blend instead of stepping.
 4. Colours: each image is read once and sampled bilinearly (``cv2.remap``) at the texels that
    weigh it; texels no image sees stay grey; colours are bled ``ATLAS_PADDING`` texels past the
-   charts so that bilinear filtering and mip-maps do not pick up the background.
+   charts, and the rest of the atlas is filled from the charts by push-pull, so that bilinear
+   filtering and mip-maps do not pick up a background colour.
 
 Pixels follow COLMAP (centre of the top-left pixel at (0.5, 0.5)); an image file of another size
 than its camera (frames written smaller or larger than SfM saw them) is sampled scaled. UVs follow
@@ -39,6 +40,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 import xatlas
+
+from core.images import imread
 
 log = logging.getLogger("towerscan.report")
 
@@ -263,7 +266,7 @@ def _sample_view(view: View, path: Path, vertex_weight: np.ndarray, corners: np.
     faces, counts = faces[counts > 0], counts[counts > 0]
     if not len(faces):
         return False
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = imread(path, cv2.IMREAD_COLOR)
     if image is None:
         log.warning("report: texture: cannot read %s; skipped", path)
         return False
@@ -321,5 +324,29 @@ def _atlas_image(texels: _Texels, colours: np.ndarray, weight_sums: np.ndarray, 
         grow = (filled == 0) & (count > 0)
         image[grow] = total[grow] / count[grow, None]
         filled[grow] = 1.0
-    image[filled == 0] = UNSEEN_GREY
-    return np.clip(image + 0.5, 0, 255).astype(np.uint8)
+    return np.clip(_push_pull(image, filled) + 0.5, 0, 255).astype(np.uint8)
+
+
+def _push_pull(image: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """``image`` with its empty texels (``filled`` 0) given the colours of the nearest charts, smoothly.
+
+    The viewer's mip-maps average texels far past ``ATLAS_PADDING``: with a flat background between
+    charts, every patch border shows as a light line on the model seen from afar. Push-pull (Gortler
+    et al. 1996, "The Lumigraph", section 3.4) fills the background from a pyramid of weighted means,
+    so that each coarser level averages chart colours only.
+    """
+    if not filled.any():
+        return np.full_like(image, UNSEEN_GREY)
+    levels = [(image * filled[..., None], filled)]
+    while max(levels[-1][1].shape) > 1:
+        weighted, weight = levels[-1]
+        half = (max(1, (weight.shape[1] + 1) // 2), max(1, (weight.shape[0] + 1) // 2))
+        levels.append((cv2.resize(weighted, half, interpolation=cv2.INTER_AREA),
+                       cv2.resize(weight, half, interpolation=cv2.INTER_AREA)))
+    weighted, weight = levels[-1]
+    colour = weighted / np.maximum(weight, 1e-12)[..., None]
+    for weighted, weight in reversed(levels[:-1]):
+        coarse = cv2.resize(colour, (weight.shape[1], weight.shape[0]), interpolation=cv2.INTER_LINEAR)
+        share = np.minimum(weight, 1.0)[..., None]
+        colour = weighted / np.maximum(weight, 1e-12)[..., None] * share + coarse * (1.0 - share)
+    return np.where(filled[..., None] > 0, image, colour)

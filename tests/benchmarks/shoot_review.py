@@ -4,7 +4,7 @@
 
 Serves ``towerscan review`` on a free port for the time it takes, opens the page in Debian's Chromium
 (Playwright), selects the crack the list puts first (the most severe), and writes ``review-page.png`` and
-``review-model.png`` (the textured model as the page's default camera shows it), reduced to small PNGs.
+``review-model.png`` (the textured model as the page's default camera shows it, the crack tubes hidden), reduced to small PNGs.
 Nothing in the workspace is changed. Prints the time each step took and writes them as JSON (``--json``).
 """
 
@@ -50,7 +50,10 @@ def main() -> None:
             page.goto(server.url)
             expect(page.locator("body")).to_have_attribute("data-ready", "true", timeout=300_000)
             timings["page and model loaded_s"] = round(time.perf_counter() - start, 2)
+            page.uncheck("#show-cracks")  # the concrete under the cracks: the texture shows them
+            page.wait_for_timeout(500)
             page.locator("#viewer").screenshot(path=str(args.output / "review-model.png"))
+            page.check("#show-cracks")
             first = page.locator("#cracks tbody tr").first
             if first.count():
                 first.click()

@@ -276,6 +276,7 @@ function wire() {
     $("split").classList.toggle("active", state.splitting);
     status(state.splitting ? "click the selected crack in the 3-D view where it is to be split" : "");
   });
+  $("show-cracks").addEventListener("change", (event) => { viewer.tubes.visible = event.target.checked; });
   $("make-report").addEventListener("click", () => guarded("report", async () => {
     const made = await api("/api/report", {});
     $("report-link").href = `${made.pdf}?token=${encodeURIComponent(token)}&t=${Date.now()}`;
