@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from core import __version__
-from core.errors import StageFailed, UserError, exit_status
+from core.errors import EXIT_FAILED, EXIT_OK, StageFailed, UserError, exit_status
 from core.logs import configure_console
 from core.workspace import StageName, Workspace
 
@@ -93,13 +93,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     """Reconstruct images (or a video) into a workspace: frames, SfM and georegistration, dense, mesh."""
-    import yaml
-
+    from core.yamlio import read_yaml
     from pipeline.commands import reconstruct
 
     structure = None
     if args.structure:
-        data = yaml.safe_load(Path(args.structure).read_text(encoding="utf-8"))
+        data, _ = read_yaml(Path(args.structure))
         structure = data.get("structure", data) if isinstance(data, dict) else None
     manifest = reconstruct([Path(p) for p in args.images], Path(args.workspace), structure=structure,
                            camera=args.camera, flight_log=Path(args.flight_log) if args.flight_log else None,
@@ -234,7 +233,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     _print_table(f"batch: {args.workspace}/summary.json",
                  [(job, f"{state} (last stage {stage}, {wall}){': ' + error if error else ''}")
                   for job, state, stage, wall, error in summary_rows(results)])
-    return 0 if all(r.state == "done" for r in results) else 1
+    return EXIT_OK if all(r.state == "done" for r in results) else EXIT_FAILED
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -282,11 +281,13 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", required=True, help="scene YAML: the same structure, with surface, cracks, simulation")
     p.add_argument("-o", "--output", required=True, help="dataset folder (images/, flight_log.csv, truth)")
     p.add_argument("--video", action="store_true", help="a continuous 30 fps flight (video.mp4) instead of stills")
-    p.add_argument("--scale", type=float, default=1.0, help="scale of the pixel grid, same field of view (default 1)")
+    p.add_argument("--scale", type=_scale, default=1.0,
+                   help="scale of the pixel grid, same field of view: over 0, at most 1 (default 1)")
     p.add_argument("--masks", action="store_true", help="also write per-image crack masks in truth/masks/")
     p.add_argument("--training", action="store_true", help="cut images into labelled 341x227 training patches")
-    p.add_argument("--random-cracks", type=int, default=0, metavar="N", help="add N seeded random cracks")
-    p.add_argument("--max-images", type=int, metavar="N", help="stop after N images or frames")
+    p.add_argument("--random-cracks", type=_at_least(int, 0), default=0, metavar="N",
+                   help="add N seeded random cracks")
+    p.add_argument("--max-images", type=_at_least(int, 1), metavar="N", help="stop after N images or frames")
 
 
 def _reconstruct_args(p: argparse.ArgumentParser) -> None:
@@ -301,16 +302,36 @@ def _reconstruct_args(p: argparse.ArgumentParser) -> None:
 
 
 def parse_flip_gate(text: str) -> float | None:
-    """``--flip-average-above`` (here and in the benchmarks): a confidence of 0 or more, or ``off`` (None)."""
+    """``--flip-average-above`` (here and in the benchmarks): a confidence from 0 to 1, or ``off`` (None).
+
+    Over 1 is refused: no grid cell reaches it, so it would mean ``off`` without saying so."""
     if text == "off":
         return None
     try:
         value = float(text)
     except ValueError:
         value = math.nan  # not a number: refused below, as a negative one is
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a confidence of 0 or more or 'off', got {text!r}")
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a confidence from 0 to 1 or 'off', got {text!r}")
     return value
+
+
+def _at_least(kind: type[int] | type[float], minimum: float, *, over: bool = False) -> Callable[[str], Any]:
+    """An argparse type: a finite ``kind`` of ``minimum`` or more (over ``minimum`` with ``over``), so that
+    ``--max-images -3`` or ``--tolerance-mm -5`` is a usage error naming the flag, not a silent nonsense run."""
+    noun = "a whole number" if kind is int else "a number"
+    bound = f"over {minimum:g}" if over else f"of {minimum:g} or more"
+
+    def parse(text: str) -> int | float:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = math.nan  # not a number: refused below, as one out of range is
+        if not (math.isfinite(value) and (value > minimum if over else value >= minimum)):
+            raise argparse.ArgumentTypeError(f"expected {noun} {bound}, got {text!r}")
+        return value
+
+    return parse
 
 
 def _segment_args(p: argparse.ArgumentParser) -> None:
@@ -331,7 +352,7 @@ def _segment_args(p: argparse.ArgumentParser) -> None:
 def _evaluate_seg_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", help="folder written by towerscan segment")
     p.add_argument("--truth", required=True, help="folder of <stem>.png masks or <stem>.txt YOLO boxes")
-    p.add_argument("--tolerance-px", type=float, default=2.0, help="pixel tolerance of the tolerant F1")
+    p.add_argument("--tolerance-px", type=_at_least(float, 0), default=2.0, help="pixel tolerance of the tolerant F1")
 
 
 def _train_args(p: argparse.ArgumentParser) -> None:
@@ -342,7 +363,8 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("cracks", help="cracks.json to evaluate")
     p.add_argument("--truth", required=True, help="ground_truth.json of the simulated mission")
     p.add_argument("-o", "--output", help="evaluation.json to write (default: beside CRACKS.json)")
-    p.add_argument("--tolerance-mm", type=float, help="matching distance (default: 3 GSD, at least 5 mm)")
+    p.add_argument("--tolerance-mm", type=_at_least(float, 0, over=True),
+                   help="matching distance (default: 3 GSD, at least 5 mm)")
 
 
 def _workspace_args(p: argparse.ArgumentParser) -> None:
@@ -357,16 +379,18 @@ def _batch_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", metavar="ADDR",
                    help="with --executor ray: the cluster to join (HOST:PORT or ray://HOST:PORT); "
                         "default: a local Ray instance bound to 127.0.0.1")
-    p.add_argument("--max-parallel", type=int, metavar="N",
+    p.add_argument("--max-parallel", type=_at_least(int, 1), metavar="N",
                    help="jobs at a time (default 1 locally; every job on Ray, which queues tasks by resources)")
-    p.add_argument("--retries", type=int, default=2, metavar="N", help="retries of a transient failure (default 2)")
+    p.add_argument("--retries", type=_at_least(int, 0), default=2, metavar="N",
+                   help="retries of a transient failure (default 2)")
 
 
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", help="simulator scene YAML (default: the packaged tower_section)")
     p.add_argument("-w", "--workspace", default="demo", help="demo folder (default: ./demo)")
-    p.add_argument("--scale", type=float, default=0.5, help="scale of the simulated images (default 0.5)")
-    p.add_argument("--max-images", type=int, metavar="N", help="simulate only the first N images")
+    p.add_argument("--scale", type=_scale, default=0.5,
+                   help="scale of the simulated images: over 0, at most 1 (default 0.5)")
+    p.add_argument("--max-images", type=_at_least(int, 1), metavar="N", help="simulate only the first N images")
 
 
 def _scale(text: str) -> float:

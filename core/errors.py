@@ -18,8 +18,20 @@ EXIT_TRANSIENT = 75
 EXIT_INTERRUPTED = 130
 """Interrupted by the user (128 + SIGINT); a rerun of the same command resumes."""
 
-TRANSIENT_ERRORS = (TimeoutError, ConnectionError, BlockingIOError, InterruptedError)
+
+class WorkerLost(Exception):
+    """The process running a stage was lost with its worker or node (killed for memory, node gone): worth a retry,
+    which resumes from the last finished stage."""
+
+
+TRANSIENT_ERRORS = (TimeoutError, ConnectionError, BlockingIOError, InterruptedError, WorkerLost)
 """Exceptions that say "try again later" rather than "this input is wrong"."""
+
+
+def is_transient(code: int) -> bool:
+    """Whether a job that ended with exit code ``code`` is worth retrying: :data:`EXIT_TRANSIENT`, or a negative
+    code (its process killed by a signal, as the out-of-memory killer does; the rerun resumes)."""
+    return code == EXIT_TRANSIENT or code < 0
 
 
 class UserError(Exception):
@@ -42,6 +54,19 @@ def _disk_full(err: BaseException | None) -> bool:
     return isinstance(err, OSError) and err.errno == errno.ENOSPC
 
 
+_REFUSED_PATHS = {
+    errno.EACCES: "permission denied (a read-only folder or file?)",
+    errno.EPERM: "not permitted (a read-only or immutable folder or file?)",
+    errno.EROFS: "on a read-only file system",
+    errno.EEXIST: "is in the way: a file where a folder is needed?",
+    errno.ENOTDIR: "is not a folder (a file is in the way?)",
+    errno.EISDIR: "is a folder, not a file",
+    errno.ENOENT: "no such file or folder",
+}
+"""What the file system refused, by errno: where the command itself (not a stage) meets one, the user's paths are
+at fault, so it is a usage error naming the path rather than a raw ``[Errno 13] ...`` and exit 1."""
+
+
 def exit_status(err: BaseException) -> tuple[int, str]:
     """The exit code and the one line to print for ``err`` (any exception the CLI or an executor caught)."""
     if isinstance(err, UserError):
@@ -57,4 +82,6 @@ def exit_status(err: BaseException) -> tuple[int, str]:
         return code, f"towerscan: {err} (details in the workspace's logs/)"
     if _disk_full(err):
         return EXIT_USAGE, f"towerscan: error: disk full writing {err.filename or 'output'}"
+    if isinstance(err, OSError) and err.filename and err.errno in _REFUSED_PATHS:
+        return EXIT_USAGE, f"towerscan: error: {err.filename}: {_REFUSED_PATHS[err.errno]}"
     return (EXIT_TRANSIENT if isinstance(err, TRANSIENT_ERRORS) else EXIT_FAILED), f"towerscan: error: {err}"

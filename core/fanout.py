@@ -38,12 +38,14 @@ def in_ray_task() -> bool:
 
 def ray_resources(cluster: dict[str, float], num_gpus: float = 0.0,
                   memory_bytes: int | None = None) -> dict[str, Any]:
-    """Ray options for a 1-CPU task, given ``ray.cluster_resources()``: a GPU and memory asked for only
-    where the cluster can meet them (a task asking for a GPU that no node has would wait forever);
-    memory capped at half the cluster's (on one machine, a proxy for half of one node's)."""
+    """Ray options for a 1-CPU task, given ``ray.cluster_resources()``: ``num_gpus`` (at most 1: a GPU or a share
+    of one) asked for where the cluster has GPUs, and never more than it has (a task asking for more GPU than any
+    node has would wait forever; without GPUs it runs on a CPU); memory capped at half the cluster's (on one
+    machine, a proxy for half of one node's)."""
     options: dict[str, Any] = {"num_cpus": 1}
-    if num_gpus and cluster.get("GPU", 0) >= num_gpus:
-        options["num_gpus"] = num_gpus
+    gpus = min(num_gpus, cluster.get("GPU", 0.0))
+    if gpus > 0:
+        options["num_gpus"] = gpus
     if memory_bytes and cluster.get("memory", 0) > 0:
         options["memory"] = int(min(memory_bytes, cluster["memory"] / 2))
     return options
@@ -54,20 +56,23 @@ def fan_out(function: Callable[[Item], Result], items: Sequence[Item], *, worker
     """``[function(item) for item in items]``, spread out where that pays (see the module docstring).
 
     ``workers``: processes to use outside Ray (1: this process). ``num_gpus`` and
-    ``memory_bytes``: resource requests of each Ray task (:func:`ray_resources`).
+    ``memory_bytes``: resource requests of each Ray task, within what the cluster has (:func:`ray_resources`);
+    in a Ray task, items that get a GPU always run as Ray tasks of their own, since the caller holds none.
     ``name``: the Ray tasks' name, for Ray's dashboard and logs.
     """
     items = list(items)
-    if len(items) > 1 and in_ray_task():
+    if items and in_ray_task():
         import ray
 
         options = {**ray_resources(ray.cluster_resources(), num_gpus, memory_bytes), "max_retries": 1,
                    "name": name or function.__name__}
-        # The calling task blocks in ray.get, which hands its CPU back to Ray meanwhile: nested
-        # tasks cannot starve a cluster whose every CPU is held by a waiting stage task.
-        remote = ray.remote(function).options(**options)
-        log.info("%s: %d Ray tasks", options["name"], len(items))
-        return ray.get([remote.remote(item) for item in items])
+        # Ray hands a task's CPU back while it waits in ray.get below, but not its GPU: a stage task holding one
+        # would keep its own GPU tasks waiting forever on a one-GPU cluster. So stage tasks ask for no GPU
+        # (workflows.ray_executor), and an item that asks for one goes out even alone, to a task that holds it.
+        if len(items) > 1 or "num_gpus" in options:
+            remote = ray.remote(function).options(**options)
+            log.info("%s: %d Ray tasks", options["name"], len(items))
+            return ray.get([remote.remote(item) for item in items])
     if workers > 1 and len(items) > 1:
         # spawn, not fork: the caller may hold threads (torch, COLMAP) that a forked child would inherit dead.
         context = multiprocessing.get_context("spawn")

@@ -41,8 +41,18 @@ class _ConsoleHandler(logging.StreamHandler):
         pass
 
 
+class _BriefFormatter(logging.Formatter):
+    """The console's without ``--verbose``: a record without its traceback, which the stage's log file keeps,
+    so that an error reads as one line on the terminal (``--verbose`` adds tracebacks)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return super().format(logging.makeLogRecord({**record.__dict__, "exc_info": None, "exc_text": None,
+                                                     "stack_info": None}))
+
+
 def configure_console(verbose: bool) -> None:
-    """Send log records to stderr: INFO normally, DEBUG with ``--verbose`` (third-party chatter muted)."""
+    """Send log records to stderr: INFO normally, DEBUG and tracebacks with ``--verbose`` (third-party chatter
+    muted)."""
     global _native_to_terminal
     _native_to_terminal = verbose
     root = logging.getLogger()
@@ -51,8 +61,8 @@ def configure_console(verbose: bool) -> None:
     console = next((h for h in root.handlers if getattr(h, "_towerscan_console", False)), None)
     if console is None:
         console = _ConsoleHandler()
-        console.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
         root.addHandler(console)
+    console.setFormatter((logging.Formatter if verbose else _BriefFormatter)("%(levelname)s: %(message)s"))
     console.setLevel(level)
     console.filters = [] if verbose else [_not_library_warning]
     for name in _NOISY:

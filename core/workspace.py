@@ -1,8 +1,9 @@
 """The job workspace: one folder that owns every path of a job, and its ``manifest.json``.
 
 Layout: ``job.yaml`` (the job as run, input paths made absolute), ``manifest.json``
-(per stage: state, input hash, outputs, start, finish, duration, error), ``logs/``, and
-one folder per stage named after it. Nothing else builds workspace paths by hand.
+(per stage: state, input hash, outputs, start, finish, duration, error), ``logs/``,
+one folder per stage named after it, and while a stage is unfinished its ``<stage>.partial/``.
+Nothing else builds workspace paths by hand.
 """
 
 from __future__ import annotations
@@ -96,6 +97,13 @@ class Workspace:
         """The output folder of ``stage``."""
         return self.root / stage
 
+    def partial_dir(self, stage: str) -> Path:
+        """``<stage>.partial/``: the items a run of ``stage`` finished before it was killed (``core.partial``).
+
+        Beside the stage's folder, not in it: the runner replaces that folder whole when the stage succeeds,
+        and removes only hidden temporaries when a run starts, so this area outlives a kill."""
+        return self.root / f"{stage}.partial"
+
     def stage(self, stage: str) -> StageFiles:
         """The folder of ``stage`` and its files."""
         return StageFiles(self.stage_dir(stage))
@@ -125,7 +133,7 @@ class Workspace:
             manifest = json.loads(self.manifest_path.read_text(encoding="utf-8"))
         except ValueError as err:
             raise UserError(f"{self.manifest_path}: unreadable manifest ({err}); remove it to start over") from err
-        if manifest.get("schema") != MANIFEST_SCHEMA:
+        if not isinstance(manifest, dict) or manifest.get("schema") != MANIFEST_SCHEMA:
             raise UserError(f"{self.manifest_path}: not a towerscan manifest")
         return manifest
 

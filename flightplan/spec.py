@@ -211,11 +211,16 @@ class SimulationSpec(Strict):
     """Seed of the sensor effects (noise, exposure, blur, GPS errors)."""
 
 
+DEFAULT_CAMERA = "seed002_apsc_85mm"
+"""The camera of a spec that names none (CONTRACTS.md: every section but ``structure`` is optional)."""
+
+
 class InspectionSpec(Strict):
     """The whole inspection spec; only ``structure`` is required."""
 
     structure: StructureSpec
-    camera: CameraField = Field(default_factory=lambda: camera_from_preset("seed002_apsc_85mm"))
+    camera: CameraField = Field(default_factory=lambda: camera_from_preset(DEFAULT_CAMERA))
+    """Without one, the seed-002 preset; planning warns (``flightplan.plan_stage``), since it sets the GSD."""
     mission: MissionSpec = Field(default_factory=lambda: MissionSpec(standoff_m=2.0))
     region: RegionSpec = Field(default_factory=RegionSpec)
     surface: SurfaceSpec = Field(default_factory=SurfaceSpec)

@@ -21,7 +21,7 @@ from reconstruction.dense_stage import DenseOptions, MeshOptions, dense_stage, m
 from reconstruction.frames import FramesOptions, read_selected
 from reconstruction.stage import SfmStageOptions, map_frames, select_frames
 from reports.spec import ReportJob
-from reports.stage import ReportOptions, report
+from reports.stage import ReportOptions, report, report_reads
 from segmentation.segment import segment
 from segmentation.stage import SegmentationOptions
 
@@ -40,7 +40,7 @@ def _sfm(ctx: StageContext) -> list[Path]:
 
 def _dense(ctx: StageContext) -> list[Path]:
     return dense_stage(ctx.upstream(StageName.SFM), ctx.upstream(StageName.FRAMES), ctx.out_dir, ctx.options,
-                       ctx.log)
+                       ctx.log, ctx.workspace.partial_dir(StageName.DENSE))
 
 
 def _mesh(ctx: StageContext) -> list[Path]:
@@ -52,7 +52,8 @@ def _segmentation(ctx: StageContext) -> list[Path]:
     """Only the frames stage's selection is segmented (the sharpest shot of each burst, the keyframes)."""
     frames_dir = ctx.upstream(StageName.FRAMES)
     images = [frames_dir / FRAME_IMAGES / frame.name for frame in read_selected(frames_dir / SELECTED_CSV)]
-    segment(images, ctx.out_dir, ctx.options, images_per_task=ctx.options.images_per_task, overwrite=True)
+    segment(images, ctx.out_dir, ctx.options, images_per_task=ctx.options.images_per_task, overwrite=True,
+            partial_dir=ctx.workspace.partial_dir(StageName.SEGMENTATION))
     return sorted(p for p in ctx.out_dir.iterdir() if p.is_file())
 
 
@@ -60,7 +61,7 @@ def _projection(ctx: StageContext) -> list[Path]:
     sfm = ctx.workspace.stage(StageName.SFM)
     return project_cracks(sfm.root / SFM_MODEL, mesh_file(ctx.upstream(StageName.MESH)),
                           ctx.upstream(StageName.SEGMENTATION), ctx.out_dir, ctx.job.structure, ctx.options,
-                          sfm.read_stats().get("origin"))
+                          sfm.read_stats().get("origin"), ctx.workspace.partial_dir(StageName.PROJECTION))
 
 
 def report_job(job: JobSpec) -> ReportJob:
@@ -73,6 +74,10 @@ def report_views(workspace: Workspace) -> dict[str, PosedCamera] | None:
     """The registered cameras the report textures model.glb from: the sfm model, where there is one."""
     model_dir = workspace.stage(StageName.SFM).root / SFM_MODEL
     return load_views(model_dir) if model_dir.is_dir() else None
+
+
+def _report_reads(job: JobSpec, workspace: Workspace, options: ReportOptions) -> list[Path]:
+    return report_reads(workspace.root, report_job(job), options)
 
 
 def _report(ctx: StageContext) -> list[Path]:
@@ -89,8 +94,10 @@ STAGES: dict[str, Stage] = {stage.name: stage for stage in (
           needs=(StageName.FRAMES,)),
     Stage(StageName.PROJECTION, ProjectionOptions, _projection, reads_inputs=False,
           needs=(StageName.SFM, StageName.MESH, StageName.SEGMENTATION)),
-    # The report reads no input files: a new review.yaml is picked up by rerunning the report alone.
-    Stage(StageName.REPORT, ReportOptions, _report, reads_inputs=False, needs=(StageName.PROJECTION,)),
+    # Besides the stage folders the report reads the job's name and report section, review.yaml, the plan and the
+    # previous inspection: a change of any of them reruns the report alone.
+    Stage(StageName.REPORT, ReportOptions, _report, reads_inputs=False, needs=(StageName.PROJECTION,),
+          job_fields=("name", "report"), reads_files=_report_reads),
 )}
 """The stage table: name, options model, adapter, and what each reads."""
 for _stage in STAGES.values():

@@ -1,13 +1,15 @@
 """Run a job's stage chain in its workspace: skip what is up to date, resume after a crash.
 
 A stage is skipped when its manifest entry is ``done``, its recorded input hash equals
-the hash of its inputs now (its options, the job's input files, the hashes of the
-stages before it and the software version) and its outputs exist. ``rerun_from``
-forces a stage and everything after it. Each stage writes into a temporary folder
-that is renamed into place only when it succeeds, so a crash or a kill leaves the
-previous output or none, never a half-written one. A run holds an exclusive lock on its
-workspace (``logs/run.lock``; the kernel drops it when the process dies, even on SIGKILL)
-and, holding it, removes the temporary files a killed run left behind.
+the hash of its inputs now (its options, the job's input files, the outputs of the
+stages before it, the job's sections and other files it reads, and the software version)
+and its output files are still what it wrote (:mod:`pipeline.outputs`); otherwise it
+reruns, and the log says why. ``rerun_from`` forces a stage and everything after it.
+Each stage writes into a temporary folder that is renamed into place only when it
+succeeds, so a crash or a kill leaves the previous output or none, never a half-written
+one. A run holds an exclusive lock on its workspace (``logs/run.lock``; the kernel drops
+it when the process dies, even on SIGKILL) and, holding it, removes the temporary files a
+killed run left behind.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,6 +36,7 @@ from core.logs import stage_log
 from core.threads import cpu_threads
 from core.workspace import STAGE_NAMES, Workspace, utc_now
 from pipeline.job import JobSpec
+from pipeline.outputs import files_read_hashes, output_change, outputs_digest, record_outputs
 from pipeline.stages import Stage, StageContext, chain
 
 log = logging.getLogger("towerscan.runner")
@@ -56,7 +60,8 @@ def inputs_fingerprint(job: JobSpec) -> str:
         if root is None:
             continue
         for path in _walk_files(root):
-            stat = path.stat()
+            # A dangling link is hashed as the link: the frames stage skips it, saying so.
+            stat = path.stat() if path.exists() else path.lstat()
             digest.update(f"{path}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
     return digest.hexdigest()
 
@@ -73,10 +78,6 @@ def stage_options(job: JobSpec, stage: Stage) -> Any:
 
 def _hash(parts: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def _outputs_exist(workspace: Workspace, outputs: list[str]) -> bool:
-    return all((workspace.root / rel).exists() for rel in outputs)
 
 
 def write_job_yaml(job: JobSpec, workspace: Workspace) -> Path:
@@ -143,31 +144,83 @@ def _run_chain(job: JobSpec, workspace: Workspace, stages: list[Stage], rerun_fr
     workspace.save_manifest(manifest)
     fingerprint = inputs_fingerprint(job)
     previous_hash = ""
+    upstream_outputs: dict[str, str] = {}  # each stage run or verified so far: the digest of what it wrote
     forced = False
     for stage in stages:
         options = stage_options(job, stage)
-        input_hash = _hash({"stage": stage.name, "version": __version__, "options": options.model_dump(mode="json"),
-                            "upstream": previous_hash, "inputs": fingerprint if stage.reads_inputs else None,
-                            "structure": job.structure.model_dump(mode="json") if job.structure else None,
-                            "camera": job.camera.model_dump() if job.camera else None})
-        previous_hash = input_hash
+        inputs = _stage_inputs(stage, job, options, workspace, fingerprint, previous_hash, upstream_outputs)
+        input_hash = previous_hash = _hash(inputs)
         forced = forced or stage.name == rerun_from
         record = records.get(stage.name, {})
-        if (not forced and record.get("state") == "done" and record.get("input_hash") == input_hash
-                and _outputs_exist(workspace, record.get("outputs", []))):
-            log.info("%s: up to date, skipped", stage.name)
+        if forced or record.get("state") != "done":
+            _run_stage(stage, job, options, workspace, manifest, inputs, input_hash)
         else:
-            _run_stage(stage, job, options, workspace, manifest, input_hash)
+            reason, refreshed = _stale_reason(record, inputs, input_hash, workspace)
+            if reason is None:
+                log.info("%s: up to date, skipped", stage.name)
+                if refreshed:
+                    workspace.save_manifest(manifest)
+            else:
+                log.info("%s: %s: rerun", stage.name, reason)
+                _run_stage(stage, job, options, workspace, manifest, inputs, input_hash)
+        upstream_outputs[stage.name] = outputs_digest(records[stage.name]["output_files"])
         if stage.name == until:
             break
     return manifest
 
 
+def _stage_inputs(stage: Stage, job: JobSpec, options: Any, workspace: Workspace, fingerprint: str,
+                  upstream_hash: str, upstream_outputs: dict[str, str]) -> dict[str, Any]:
+    """Everything a stage's outputs are a function of; its hash is the stage's ``input_hash``.
+
+    ``upstream_hash``: the previous stage's input hash, so that a change anywhere upstream reruns the
+    stages after it (the frames stage's outputs link the job's images, and a link's target path says
+    nothing of an image rewritten in place; the input fingerprint does). Every earlier stage's outputs
+    count, not only those the stage reads: a stage that reads none of them reruns needlessly now and
+    then, one that reads more than its table says never keeps a stale output.
+    """
+    files_read = stage.reads_files(job, workspace, options) if stage.reads_files is not None else []
+    return {"stage": stage.name, "version": __version__, "options": options.model_dump(mode="json"),
+            "upstream": upstream_hash, "upstream_outputs": dict(upstream_outputs),
+            "inputs": fingerprint if stage.reads_inputs else None,
+            "structure": job.structure.model_dump(mode="json") if job.structure else None,
+            "camera": job.camera.model_dump() if job.camera else None,
+            "job": job.model_dump(mode="json", include=set(stage.job_fields)),
+            "files_read": files_read_hashes(files_read)}
+
+
+def _stale_reason(record: dict[str, Any], inputs: dict[str, Any], input_hash: str,
+                  workspace: Workspace) -> tuple[str | None, bool]:
+    """Why a finished stage must run again (None: it is up to date), and whether its output records took new stats."""
+    if record.get("input_hash") != input_hash:
+        return _changed_inputs(record, inputs), False
+    files = record.get("output_files")
+    if files is None or sorted(files) != sorted(record.get("outputs", [])):
+        return "its outputs are not all recorded with their hashes", False
+    return output_change(workspace.root, files)
+
+
+def _changed_inputs(record: dict[str, Any], inputs: dict[str, Any]) -> str:
+    """Which of a stage's inputs changed, as far as its record tells (it keeps the upstream and file hashes)."""
+    # A record without them (written before they were kept) is compared as if they matched: the generic reason.
+    recorded_upstream = record.get("upstream_outputs", inputs["upstream_outputs"])
+    upstream = [name for name, digest in inputs["upstream_outputs"].items() if recorded_upstream.get(name) != digest]
+    if upstream:
+        return f"the output of {', '.join(upstream)} changed"
+    recorded_files = record.get("files_read", inputs["files_read"])
+    files = sorted({Path(path).name for path in {*inputs["files_read"], *recorded_files}
+                    if inputs["files_read"].get(path) != recorded_files.get(path)})
+    if files:
+        return f"{', '.join(files)} changed"
+    return "its options or inputs changed"
+
+
 def _run_stage(stage: Stage, job: JobSpec, options: Any, workspace: Workspace, manifest: dict[str, Any],
-               input_hash: str) -> None:
+               inputs: dict[str, Any], input_hash: str) -> None:
     records = manifest["stages"]
-    records[stage.name] = {"state": "pending", "input_hash": input_hash, "outputs": [], "started": utc_now(),
-                           "finished": None, "error": None}
+    records[stage.name] = {"state": "pending", "input_hash": input_hash, "outputs": [], "output_files": {},
+                           "upstream_outputs": inputs["upstream_outputs"], "files_read": inputs["files_read"],
+                           "started": utc_now(), "finished": None, "error": None}
     workspace.save_manifest(manifest)
     final_dir = workspace.stage_dir(stage.name)
     begin = time.perf_counter()
@@ -179,6 +232,7 @@ def _run_stage(stage: Stage, job: JobSpec, options: Any, workspace: Workspace, m
                 written = stage.run(StageContext(job, options, workspace, tmp, stage_logger))
                 outputs = sorted(str(final_dir.relative_to(workspace.root) / Path(p).relative_to(tmp))
                                  for p in written)
+            output_files = record_outputs(workspace.root, outputs)
         except UserError as err:
             _record_failure(workspace, manifest, stage.name, str(err), begin)
             raise
@@ -189,8 +243,12 @@ def _run_stage(stage: Stage, job: JobSpec, options: Any, workspace: Workspace, m
             raise StageFailed(stage.name, message) from err
         duration = time.perf_counter() - begin
         stage_logger.info("%s: done in %.1f s", stage.name, duration)
-    records[stage.name].update(state="done", outputs=outputs, finished=utc_now(), duration_s=round(duration, 3))
+    records[stage.name].update(state="done", outputs=outputs, output_files=output_files, finished=utc_now(),
+                               duration_s=round(duration, 3))
     workspace.save_manifest(manifest)
+    # The items an interrupted run of the stage kept (core.partial) go only now that the manifest says done: a
+    # kill before this line leaves them for the rerun, and it takes them instead of redoing the whole stage.
+    shutil.rmtree(workspace.partial_dir(stage.name), ignore_errors=True)
 
 
 def _record_failure(workspace: Workspace, manifest: dict[str, Any], stage: str, message: str, begin: float) -> None:

@@ -37,13 +37,18 @@ class StageContext:
 @dataclass(frozen=True)
 class Stage:
     """A registered stage. ``reads_inputs``: its input hash covers the job's input files;
-    ``needs``: the earlier stages whose outputs it reads (it is absent from the chain until they exist)."""
+    ``needs``: the earlier stages whose outputs it reads (it is absent from the chain until they exist);
+    ``job_fields``: the job's sections besides structure and camera that its outputs depend on;
+    ``reads_files``: the files besides the job's inputs and the stage folders that it reads, given the job,
+    the workspace and its options (their contents are in its input hash; one that does not exist counts too)."""
 
     name: str
     options_model: type[BaseModel]
     run: Callable[[StageContext], list[Path]]
     reads_inputs: bool = True
     needs: tuple[str, ...] = ()
+    job_fields: tuple[str, ...] = ()
+    reads_files: Callable[[JobSpec, Workspace, BaseModel], list[Path]] | None = None
 
 
 _REGISTRY: dict[str, Stage] = {}

@@ -6,17 +6,26 @@ and the 3D distance between the two edge hits is its width, free of the perspect
 curvature that distort a width measured in the image. Incremental projection (seed
 002, "Crack deduplication") keeps, image after image in flight order, only the points
 that no earlier image has already placed: a crack seen by four images is counted once.
+Given a partial area (:class:`ProjectionResume`), each image's projection is saved there as it
+is made, a batch at a time, and a rerun after a kill replays the saved ones instead of casting them again.
 """
 
 from __future__ import annotations
 
+import io
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from core.partial import ItemFiles, PartialStore, digest
 from projection.raycast import MeshCaster, PosedCamera
+
+PARTIAL_BATCH = 16
+"""Images whose projections are saved to the partial area at a time (a kill loses at most this many)."""
 
 
 @dataclass
@@ -49,6 +58,64 @@ class ImageProjection:
     sighted: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     """(n, 3) every crack point the image placed or saw again (its duplicates included, its joints not):
     which cracks an image found, though the incremental projection keeps only what is new."""
+
+    def to_files(self) -> dict[str, bytes]:
+        """The projection as the files of a partial-area item: counts and pieces as JSON, arrays exactly (npz)."""
+        arrays = {"sighted": self.sighted}
+        for k, piece in enumerate(self.pieces):
+            arrays.update({f"{k}.points": piece.points, f"{k}.widths_mm": piece.widths_mm,
+                           f"{k}.measured": piece.measured})
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        document = {"rays": self.rays, "hits": self.hits, "duplicates": self.duplicates, "rejected": self.rejected,
+                    "pieces": [{"image": p.image, "segment": p.segment, "joint": p.joint} for p in self.pieces]}
+        return {"projection.json": json.dumps(document).encode(), "arrays.npz": buffer.getvalue()}
+
+    @staticmethod
+    def from_folder(folder: Path) -> ImageProjection:
+        """The projection :meth:`to_files` saved in ``folder``, the same to the bit."""
+        document = json.loads((folder / "projection.json").read_text(encoding="utf-8"))
+        with np.load(folder / "arrays.npz", allow_pickle=False) as arrays:
+            pieces = [Piece(p["image"], p["segment"], arrays[f"{k}.points"], arrays[f"{k}.widths_mm"],
+                            arrays[f"{k}.measured"], p["joint"]) for k, p in enumerate(document["pieces"])]
+            return ImageProjection(pieces, document["rays"], document["hits"], document["duplicates"],
+                                   document["rejected"], arrays["sighted"])
+
+
+class ProjectionResume:
+    """The images an interrupted run projected, kept in ``store``, and this run's, saved there ``batch`` at a time.
+
+    ``store`` must be opened with everything an image's projection depends on: the incremental projection
+    of an image depends on every earlier image's, and the joint test on every view and every image's
+    lines, so an image's key is only its name within a store of those inputs.
+    """
+
+    def __init__(self, store: PartialStore, batch: int = PARTIAL_BATCH) -> None:
+        self._store = store
+        self._batch = batch
+        self._saved = store.index()
+        self._pending: dict[str, ItemFiles] = {}
+        self.reused = 0
+        """Images taken from the interrupted run."""
+
+    def load(self, name: str) -> ImageProjection | None:
+        """The saved projection of image ``name``, or None when it must be cast."""
+        folder = self._saved.get(digest(name))
+        if folder is None:
+            return None
+        self.reused += 1
+        return ImageProjection.from_folder(folder)
+
+    def add(self, name: str, result: ImageProjection) -> None:
+        """Keep image ``name``'s projection; save the batch when it is full."""
+        self._pending[digest(name)] = result.to_files()
+        if len(self._pending) == self._batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Save what is kept and not saved yet."""
+        self._store.save(self._pending)
+        self._pending = {}
 
 
 def _pair_widths_mm(view: PosedCamera, caster: MeshCaster, pairs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -158,13 +225,14 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
 def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dict], caster: MeshCaster,
                           duplicate_tolerance_m: float, incremental: bool = True, progress=None,
                           reject: Callable[[np.ndarray, PosedCamera], bool] | None = None,
-                          oblique: Oblique | None = None
+                          oblique: Oblique | None = None, resume: ProjectionResume | None = None
                           ) -> tuple[list[Piece], dict[str, int], dict[str, np.ndarray]]:
     """Project every image's features in flight order (sorted names); return the pieces, counts and sightings.
 
     With ``incremental`` False every point of every image is kept (the full projection the
     benchmark compares against; its duplicates are left to the 3D merge). The sightings are
-    each image's :attr:`ImageProjection.sighted` points.
+    each image's :attr:`ImageProjection.sighted` points. ``resume``: replay the images an
+    interrupted run projected, and save this run's.
     """
     pieces: list[Piece] = []
     sightings: dict[str, np.ndarray] = {}
@@ -173,8 +241,12 @@ def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dic
     for name in sorted(features):
         if name not in views:
             continue
-        result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject,
-                                  oblique)
+        result = resume.load(name) if resume is not None else None
+        if result is None:
+            result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject,
+                                      oblique)
+            if resume is not None:
+                resume.add(name, result)
         pieces += result.pieces
         sightings[name] = result.sighted
         if placed is not None:
@@ -187,6 +259,8 @@ def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dic
         counts["images"] += 1
         if progress is not None:
             progress(name)
+    if resume is not None:
+        resume.flush()
     return pieces, counts, sightings
 
 

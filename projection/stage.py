@@ -26,13 +26,14 @@ from tqdm import tqdm
 
 from core.atomic import write_json_atomic
 from core.errors import UserError
+from core.partial import PartialStore, file_digest
 from core.workspace import CRACKS_JSON, STATS_JSON
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
 from projection.joints import ImageLines, JointFilter, ends_in_view, is_joint
 from projection.measure import crack_record, resolution_floor_px
 from projection.merge import CollinearRule, MergedCrack, join_collinear, merge_pieces
-from projection.pieces import FOUND_MIN_POINTS, finders, project_incrementally
+from projection.pieces import FOUND_MIN_POINTS, ProjectionResume, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
 
 log = logging.getLogger(__name__)
@@ -262,15 +263,33 @@ def _measure(kept: list, sightings: Any, views: dict[str, PosedCamera], caster: 
     return measured, records, confirmed
 
 
+def _resume(partial_dir: Path, model_dir: Path, mesh_path: Path, features_dir: Path,
+            structure: CylinderSpec | FrustumSpec | BoxSpec | None, options: ProjectionOptions) -> ProjectionResume:
+    """The images an interrupted run projected, in a store of every input any image's projection depends on
+    (:class:`~projection.pieces.ProjectionResume`): the options, structure, cameras, mesh and all features."""
+    inputs = [path for path in sorted(model_dir.iterdir()) if path.is_file()]
+    inputs += [mesh_path, *sorted(features_dir.glob("*.features.json"))]
+    return ProjectionResume(PartialStore.open(partial_dir, options.model_dump(mode="json"),
+                                              structure.model_dump(mode="json") if structure else None,
+                                              [(path.name, file_digest(path)) for path in inputs]))
+
+
 def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir: Path,
                    structure: CylinderSpec | FrustumSpec | BoxSpec | None = None,
-                   options: ProjectionOptions | None = None, origin: dict | None = None) -> list[Path]:
-    """Project, merge and measure; write ``cracks.json`` and ``stats.json`` into ``out_dir``."""
+                   options: ProjectionOptions | None = None, origin: dict | None = None,
+                   partial_dir: Path | None = None) -> list[Path]:
+    """Project, merge and measure; write ``cracks.json`` and ``stats.json`` into ``out_dir``.
+
+    ``partial_dir``: the partial area (:mod:`core.partial`) each image's projection is saved to, a batch at a
+    time, and a rerun after a kill replays them from (``stats.json`` ``reused_items``); the caller removes it
+    once the outputs are in place."""
     options = options or ProjectionOptions()
     begin = time.perf_counter()
     views = load_views(model_dir)
     caster = load_mesh(mesh_path, options.grazing_limit_deg)
     features = load_features(features_dir)
+    resume = None if partial_dir is None else _resume(partial_dir, model_dir, mesh_path, features_dir, structure,
+                                                      options)
     missing = sorted(name for name in views if name not in features)
     if missing:
         log.warning("%d registered image(s) have no crack features: %s", len(missing), ", ".join(missing[:5]))
@@ -297,7 +316,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
         pieces, counts, sightings = project_incrementally(
             views, features, caster, options.duplicate_tolerance_gsd * gsd_m, options.incremental,
             progress=lambda _: bar.update(), reject=joint_in_view if options.joint_filter else None,
-            oblique=too_oblique)
+            oblique=too_oblique, resume=resume)
     released, joint_lines = (_release_unconfirmed_joints(pieces, sightings, joint, options, gsd_m)
                              if options.joint_filter else (0, []))
     timings["project"] = time.perf_counter() - begin
@@ -327,7 +346,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "dropped_stubby": len(measured) - len(records),
              "dropped_unconfirmed": len(records) - len(confirmed),
              "cracks": len(confirmed), "gsd_mm": gsd_mm, "rejected_candidates": rejected,
-             "incremental": options.incremental, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
+             "incremental": options.incremental, "reused_items": resume.reused if resume is not None else 0,
+             "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]
 

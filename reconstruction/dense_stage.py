@@ -102,14 +102,16 @@ def _write_atomic(path: Path, write: Callable[[Path], object]) -> Path:
 
 
 def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, options: DenseOptions,
-              log: logging.Logger, gsd_m: float | None) -> dict[str, Any]:
+              log: logging.Logger, gsd_m: float | None, partial_dir: Path | None = None) -> dict[str, Any]:
     """Undistort, depth maps, fusion into ``out_dir``; return the stats (also written to ``stats.json``).
 
-    ``gsd_m``: the images' ground sample distance as the sfm stage measured it (None: unknown)."""
+    ``gsd_m``: the images' ground sample distance as the sfm stage measured it (None: unknown).
+    ``partial_dir``: the partial area (:mod:`core.partial`) finished depth maps are saved to and a rerun
+    after a kill takes them back from (``reused_items``: the view passes it took)."""
     begin = time.perf_counter()
     timings: dict[str, float] = {}
     stats: dict[str, Any] = {"schema": DENSE_STATS_SCHEMA, "enabled": options.enabled, "points": 0,
-                             "messages": [], "views": []}
+                             "messages": [], "views": [], "reused_items": 0}
     if not options.enabled:
         stats["timings_s"] = {"total": 0.0}
         write_json_atomic(out_dir / STATS_JSON, stats)
@@ -123,7 +125,7 @@ def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, op
     stats["messages"].extend(problems)
     threads = cpu_threads(options.num_threads)
     torch_options = options.model_copy(update={"num_threads": max(threads, 0)})
-    maps = compute_depth_maps(workspace, plans, options.backend, torch_options, log) if plans else None
+    maps = compute_depth_maps(workspace, plans, options.backend, torch_options, log, partial_dir) if plans else None
     timings["depth"] = time.perf_counter() - step
     camera = next(iter(workspace.model().cameras.values()))
     stats.update(backend=maps.backend if maps else None, device=maps.device if maps else None,
@@ -139,7 +141,7 @@ def run_dense(model: pycolmap.Reconstruction, image_dir: Path, out_dir: Path, op
                                    "textured": round(quality.textured, 4), "valid": round(quality.valid, 4),
                                    "sharpness_ratio": round(quality.sharpness_ratio, 3)})
         stats.update(maps_written=len(maps.written), depth_megapixels=round(maps.megapixels, 4),
-                     depth_timings_s=maps.timings_s)
+                     depth_timings_s=maps.timings_s, reused_items=maps.reused)
         if maps.megapixels:
             stats["depth_s_per_megapixel"] = round(timings["depth"] / maps.megapixels, 3)
     for message in stats["messages"]:
@@ -168,10 +170,12 @@ def _sfm_gsd_m(sfm_dir: Path) -> float | None:
 
 
 def dense_stage(sfm_dir: Path, frames_dir: Path, out_dir: Path, options: DenseOptions,
-                log: logging.Logger) -> list[Path]:
-    """Dense depth and fusion over the georegistered SfM model (``sfm/model``) of the frames' images."""
+                log: logging.Logger, partial_dir: Path | None = None) -> list[Path]:
+    """Dense depth and fusion over the georegistered SfM model (``sfm/model``) of the frames' images.
+
+    ``partial_dir``: where finished depth maps are kept for a rerun after a kill (:func:`run_dense`)."""
     run_dense(pycolmap.Reconstruction(sfm_dir / SFM_MODEL), frames_dir / FRAME_IMAGES, out_dir, options, log,
-              _sfm_gsd_m(sfm_dir))
+              _sfm_gsd_m(sfm_dir), partial_dir)
     return _files(out_dir)
 
 

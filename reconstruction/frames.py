@@ -26,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from core.errors import UserError
+from core.images import imread
 from core.workspace import FRAME_IMAGES
 from geometry.geodesy import wgs84_to_enu
 from reconstruction.inputs import ImageInfo, collect_images, decode, to_gray8, to_rgb8
@@ -166,8 +167,18 @@ def select_images(folders: list[Path], out_dir: Path, settings: FramesOptions, r
     ref = _reference(reference, list(geodetic.values())) if geodetic else None
     enu = {n: wgs84_to_enu(ref, np.array(f)) for n, f in geodetic.items()} if ref else {}
     shots = [Shot(i.name, times[i.name], enu.get(i.name), thumbnails[i.name]) for i in images]
-    bursts = group_bursts(shots, settings.burst_gap_s, settings.burst_move_m, settings.burst_max_change)
-    selection = select_sharpest([scores[i.name] for i in images], bursts, settings.blur_ratio)
+    grids = [(i.width, i.height) for i in images]
+    _warn_mixed_sizes(images, log)
+    if images and not geodetic:
+        log.warning("frames: none of the %d images has a GPS position (no EXIF GPS%s): the model will not be "
+                    "georegistered unless ground control points are given", len(images),
+                    ", no flight log row" if flight_log else ", no flight log given")
+    # A burst is one camera at one stop: a shot of another pixel grid never joins it, nor is judged against it.
+    bursts = []
+    for burst in group_bursts(shots, settings.burst_gap_s, settings.burst_move_m, settings.burst_max_change):
+        for grid in dict.fromkeys(grids[i] for i in burst):
+            bursts.append([i for i in burst if grids[i] == grid])
+    selection = select_sharpest([scores[i.name] for i in images], bursts, settings.blur_ratio, grids=grids)
     write_scores_csv(out_dir / "sharpness.csv", [i.name for i in images], [scores[i.name] for i in images],
                      selection)
     images_dir = out_dir / FRAME_IMAGES
@@ -187,6 +198,21 @@ def select_images(folders: list[Path], out_dir: Path, settings: FramesOptions, r
              "selected": len(frames), "blurred": sum("blurred" in r for r in selection.reasons),
              "positions": "flight_log" if log_rows else ("exif" if geodetic else "none"), "reference": ref}
     return frames, stats
+
+
+def _warn_mixed_sizes(images: list[ImageInfo], log: logging.Logger) -> None:
+    """One warning where the images are of several pixel sizes: each size is its own camera in SfM, and its
+    sharpness is judged against its own size (a 640x480 shot among 1000x750 ones was once dropped as blurred)."""
+    by_size: dict[tuple[int, int], list[str]] = {}
+    for info in images:
+        by_size.setdefault((info.width, info.height), []).append(info.name)
+    if len(by_size) < 2:
+        return
+    common = max(by_size, key=lambda size: len(by_size[size]))
+    others = "; ".join(f"{len(names)} at {w}x{h} ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+                       for (w, h), names in by_size.items() if (w, h) != common)
+    log.warning("frames: mixed image sizes: %d at %dx%d, %s; each size is taken as a camera of its own",
+                len(by_size[common]), *common, others)
 
 
 @dataclass(frozen=True)
@@ -286,7 +312,7 @@ def select_video(video: Path, out_dir: Path, settings: FramesOptions, reference:
     names = [f"frame_{i:06d}.jpg" for i in sorted(kept)]
     positions, ref = _video_positions(video, flight_log, srt, np.array([kept[i] for i in sorted(kept)]), names,
                                       reference)
-    height, width = cv2.imread(str(images_dir / names[0]), cv2.IMREAD_GRAYSCALE).shape if names else (0, 0)
+    height, width = imread(images_dir / names[0], cv2.IMREAD_GRAYSCALE).shape if names else (0, 0)
     frames = []
     for index, name in zip(sorted(kept), names, strict=True):
         position = positions.get(name)

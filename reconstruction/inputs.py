@@ -8,8 +8,8 @@ it is returned in ``skipped`` with the reason.
 
 from __future__ import annotations
 
+import os
 import re
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -18,6 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 from PIL import ExifTags, Image
+
+from core.images import ImageTooLarge, imread, open_image
 
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"})
 
@@ -114,28 +116,29 @@ def _metadata(image: Image.Image) -> dict:
 
 
 def decode(path: Path) -> tuple[np.ndarray, dict]:
-    """Pixels (H, W) or (H, W, 3), uint8 or uint16, and the metadata; raises ``OSError`` if unreadable.
+    """Pixels (H, W) or (H, W, 3), uint8 or uint16, and the metadata; raises ``OSError`` if unreadable
+    (:class:`ImageTooLarge` over the pixel limit, before decoding).
 
     Pillow decodes fully (``load``), so a truncated JPEG raises instead of coming back
     half grey; OpenCV takes the TIFFs Pillow has no mode for (16-bit colour).
     """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-        try:
-            with Image.open(path) as image:
-                image.load()
-                meta = _metadata(image)
-                if image.mode in ("I;16", "I;16B", "I;16L", "I"):
-                    return np.asarray(image, dtype=np.uint16), meta
-                bits = getattr(image, "tag_v2", {}).get(258, (8,))
-                if max(bits if isinstance(bits, tuple) else (bits,)) <= 8:
-                    return np.asarray(image.convert("L" if image.mode in ("L", "LA", "1") else "RGB")), meta
-        except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
-            if path.suffix.lower() not in (".tif", ".tiff"):
-                raise OSError(str(err) or type(err).__name__) from err
-            meta = {}
+    try:
+        with open_image(path) as image:
+            image.load()
+            meta = _metadata(image)
+            if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+                return np.asarray(image, dtype=np.uint16), meta
+            bits = getattr(image, "tag_v2", {}).get(258, (8,))
+            if max(bits if isinstance(bits, tuple) else (bits,)) <= 8:
+                return np.asarray(image.convert("L" if image.mode in ("L", "LA", "1") else "RGB")), meta
+    except ImageTooLarge:
+        raise
+    except (OSError, SyntaxError, ValueError) as err:
+        if path.suffix.lower() not in (".tif", ".tiff"):
+            raise OSError(str(err) or type(err).__name__) from err
+        meta = {}
     # 16-bit colour TIFF: Pillow would cut it to 8 bits, OpenCV keeps it.
-    pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    pixels = imread(path, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if pixels is None:
         raise OSError("not a readable image")
     if pixels.ndim == 3:
@@ -170,7 +173,8 @@ def _image_files(folders: list[Path]) -> Iterator[tuple[Path, str]]:
         labels[label] = labels.get(label, 0) + 1
         if labels[label] > 1:
             label = f"{label}-{labels[label]}"
-        for path in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
+        # Dangling links too (is_file() is False for them), so they are listed as skipped, not silently ignored.
+        for path in sorted(p for p in Path(folder).rglob("*") if p.is_file() or p.is_symlink()):
             if path.suffix.lower() in IMAGE_SUFFIXES:
                 relative = path.relative_to(folder).as_posix()
                 yield path, f"{label}/{relative}" if several else relative
@@ -186,8 +190,14 @@ def collect_images(folders: list[Path],
     images: list[ImageInfo] = []
     skipped: list[tuple[str, str]] = []
     for path, name in _image_files([Path(f) for f in folders]):
+        if not path.exists():
+            skipped.append((name, f"a broken link (to {os.readlink(path)}, which does not exist)"))
+            continue
         try:
             pixels, meta = decode(path)
+        except ImageTooLarge as err:
+            skipped.append((name, str(err)))
+            continue
         except OSError as err:
             skipped.append((name, f"unreadable: {err}"))
             continue

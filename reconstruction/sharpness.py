@@ -143,21 +143,28 @@ class Selection:
 
 
 def select_sharpest(scores: list[float], bursts: list[list[int]], blur_ratio: float = 0.35,
-                    neighbourhood: int = 7) -> Selection:
+                    neighbourhood: int = 7, grids: list[object] | None = None) -> Selection:
     """Keep the sharpest shot of each burst; reject it too when it is blurred against its neighbours.
 
     "Blurred" is relative, since the score depends on the texture: a burst's best score
     below ``blur_ratio`` x the median best score of the ``neighbourhood`` bursts around
-    it is rejected (a whole blurred stop), never a lone shot against itself.
+    it is rejected (a whole blurred stop), never a lone shot against itself. ``grids``
+    (per shot, e.g. its pixel size; bursts must not mix them) limits the neighbours to
+    bursts of the same grid, since the score depends on the resolution too.
     """
     keep = [False] * len(scores)
     reasons = [""] * len(scores)
     burst_of = [0] * len(scores)
     best = [max(burst, key=lambda i: scores[i]) for burst in bursts]
-    best_scores = np.array([scores[i] for i in best])
+    grid_of = [grids[burst[0]] if grids is not None else None for burst in bursts]
+    peers: dict[object, list[int]] = {}
+    for number, grid in enumerate(grid_of):
+        peers.setdefault(grid, []).append(number)
+    place = {number: position for numbers in peers.values() for position, number in enumerate(numbers)}
     half = neighbourhood // 2
     for number, burst in enumerate(bursts):
-        window = best_scores[max(0, number - half):number + half + 1]
+        same_grid, position = peers[grid_of[number]], place[number]
+        window = np.array([scores[best[n]] for n in same_grid[max(0, position - half):position + half + 1]])
         reference = float(np.median(window))
         winner = best[number]
         for i in burst:

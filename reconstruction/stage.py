@@ -214,6 +214,8 @@ def map_frames(frames_dir: Path, out_dir: Path, options: SfmStageOptions, camera
         "frame": "ENU" if geo.method != "none" else "model", "origin": reference,
         "georegistration": geo.to_stats(), "timings_s": timings}
     write_json_atomic(out_dir / STATS_JSON, stats)
+    if geo.method == "none":
+        log.warning("sfm: not georegistered (%s): the model is in its own frame, not ENU", geo.reason)
     log.info("sfm: %d/%d registered, %.2f px, georegistration %s (metric: %s)", len(registered),
                  len(names), mean_error, geo.method, geo.metric)
     return [out_dir / "database.db", out_dir / STATS_JSON, *sorted(model_dir.iterdir())]

@@ -21,6 +21,7 @@ from PIL import Image, ImageDraw
 from reportlab.graphics.shapes import Drawing, Line, PolyLine, Rect, String
 from reportlab.lib import colors
 
+from core.images import open_image
 from reports.inputs import ReportInputs
 from reports.rating import WidthClass
 
@@ -33,7 +34,7 @@ MARGIN_FRACTION = 0.35
 @lru_cache(maxsize=8)
 def _open_rgb(path: Path) -> Image.Image:
     # Cracks are listed by severity, not by image, so a few decoded images are kept at hand.
-    with Image.open(path) as image:
+    with open_image(path) as image:
         return image.convert("RGB")
 
 
@@ -71,7 +72,7 @@ def crop(inputs: ReportInputs, crack: dict[str, Any], image: str) -> tuple[bytes
     region = picture.crop(box)
     mask_path = inputs.mask_path(image)
     if mask_path is not None:
-        with Image.open(mask_path) as mask:
+        with open_image(mask_path) as mask:
             alpha = mask.convert("L").crop(box).point(lambda v: 110 if v >= 128 else 0)
         region = Image.composite(Image.new("RGB", region.size, (230, 30, 30)), region, alpha)
     scale = CROP_PX / max(region.size)

@@ -233,7 +233,8 @@ class ReportInputs:
         return (first or {}).get("time_utc", "")[:10] or None
 
 
-def _default_plan(workspace: Workspace) -> Path | None:
+def default_plan(workspace: Workspace) -> Path | None:
+    """The flight plan a report reads when its options name none: ``plan.json`` or ``plan/plan.json``."""
     for candidate in (workspace.root / "plan.json", workspace.root / "plan" / "plan.json"):
         if candidate.is_file():
             return candidate
@@ -291,7 +292,7 @@ def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Pa
 
     inputs = ReportInputs(workspace=workspace, cracks_path=cracks_path, cracks_doc=cracks_doc, review=review,
                           job=job, missing=missing)
-    plan_path = plan_path or _default_plan(workspace)
+    plan_path = plan_path or default_plan(workspace)
     if plan_path is not None:
         inputs.plan = read_plan(plan_path)
     else:

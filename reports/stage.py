@@ -22,7 +22,7 @@ from reports.compare import Tolerances, compare
 from reports.elevation import elevation_figure, mesh_coverage, plan_coverage, surface_map
 from reports.exports import write_csv, write_geojson
 from reports.glb import glb_bytes
-from reports.inputs import CrackEditor, ReportInputs, load_inputs
+from reports.inputs import CrackEditor, ReportInputs, default_plan, load_inputs
 from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
 from reports.rating import severity_key, unrated_classes, width_classes
@@ -69,6 +69,15 @@ def _png(fig: object, dpi: int) -> bytes:
 
 def _resolve(path: Path | None, root: Path) -> Path | None:
     return None if path is None else (path if path.is_absolute() else root / path)
+
+
+def report_reads(workspace_dir: Path, job: ReportJob | None, options: ReportOptions) -> list[Path]:
+    """The files a report reads besides the stage folders and the job's images: ``review.yaml`` (listed
+    whether or not it exists), the flight plan and the previous inspection's ``cracks.json`` where there are."""
+    workspace = Workspace(Path(workspace_dir))
+    plan = _resolve(options.plan, workspace.root) or default_plan(workspace)
+    previous = job.report.previous if job is not None else None
+    return [path for path in (workspace.review_yaml, plan, previous) if path is not None]
 
 
 def _timed(label: str, timings: dict[str, float], start: float) -> float:

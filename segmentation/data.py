@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import torch
 
+from core.images import imread
 from segmentation.io import IMAGE_SUFFIXES, read_gray
 from segmentation.model import STRIDE
 from segmentation.tiling import GridGeometry
@@ -86,7 +87,7 @@ def load_sample(sample: Sample) -> tuple[np.ndarray, np.ndarray]:
     h, w = (gray.shape[0] // STRIDE) * STRIDE, (gray.shape[1] // STRIDE) * STRIDE
     geometry = GridGeometry(rows=h // STRIDE, cols=w // STRIDE, cell_px=(float(STRIDE), float(STRIDE)))
     if sample.mask is not None:
-        mask = cv2.imread(str(sample.mask), cv2.IMREAD_GRAYSCALE)
+        mask = imread(sample.mask, cv2.IMREAD_GRAYSCALE)
         labels = geometry.labels_from_mask(mask[:h, :w] > 127)
     else:
         full_h, full_w = gray.shape

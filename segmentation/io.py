@@ -16,6 +16,7 @@ import numpy as np
 
 from core.atomic import write_bytes_atomic, write_json_atomic
 from core.errors import UserError
+from core.images import ImageTooLarge, imdecode, imread
 
 #: File endings read as images (lower case).
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
@@ -28,14 +29,17 @@ def read_gray(path: Path) -> np.ndarray:
 
     16-bit files (TIFF from industrial cameras) keep their full range: they are divided
     by 65535, not truncated to 8 bits. Raises :class:`UserError` naming the file when it
-    cannot be decoded (corrupt, empty, not an image).
+    cannot be decoded (corrupt, empty, not an image) or is over the pixel limit (``core.images``).
     """
     path = Path(path)
     try:
         raw = np.fromfile(path, np.uint8)
     except OSError as e:
         raise UserError(f"{path}: cannot read file ({e.strerror})") from e
-    image = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    try:
+        image = imdecode(path, raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    except ImageTooLarge as e:
+        raise UserError(f"{path}: {e}") from e
     if image is None or image.size == 0:
         raise UserError(f"{path}: not a readable image (corrupt, empty or unsupported format)")
     if image.ndim == 3:
@@ -72,7 +76,7 @@ def write_grid(path: Path, probs: np.ndarray) -> Path:
 
 def read_grid(path: Path) -> np.ndarray:
     """Crack confidence per cell back from a ``.grid.png`` (inverse of :func:`write_grid`)."""
-    grid = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    grid = imread(path, cv2.IMREAD_UNCHANGED)
     if grid is None or grid.dtype != np.uint16:
         raise UserError(f"{path}: not a 16-bit grid PNG")
     return grid.astype(np.float64) / 65535.0

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from core.errors import UserError
+from core.images import imread
 from geometry.polylines import resample
 from segmentation.data import read_yolo_boxes
 from segmentation.io import read_grid
@@ -228,7 +229,7 @@ def _truth_for(
     for name in (f"{stem}.png", f"{stem}.mask.png"):
         path = truth_dir / name
         if path.exists():
-            mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            mask = imread(path, cv2.IMREAD_GRAYSCALE)
             if mask is None or mask.shape != (height, width):
                 raise UserError(f"{path}: truth mask unreadable or not {width}×{height}")
             mask = mask > 127
@@ -290,7 +291,7 @@ def evaluate_seg(
         row = tally.add_grid(stem, read_grid(out_dir / f"{stem}.grid.png"), grid_truth)
         pred = None
         if mask is not None:
-            pred = cv2.imread(str(out_dir / f"{stem}.mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+            pred = imread(out_dir / f"{stem}.mask.png", cv2.IMREAD_GRAYSCALE) > 127
             tally.add_pixels(row, pred, mask)
         joint_path = joints_dir / f"{stem}.png" if joints_dir else None
         if pred is not None and joint_path is not None and joint_path.exists():
@@ -303,7 +304,7 @@ def evaluate_seg(
 
 
 def _read_joints(path: Path, width: int, height: int) -> np.ndarray:
-    joints = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    joints = imread(path, cv2.IMREAD_GRAYSCALE)
     if joints is None or joints.shape != (height, width):
         raise UserError(f"{path}: joint mask unreadable or not {width}×{height}")
     return joints > 127

@@ -9,7 +9,10 @@ the baseline without the network: Otsu on the whole image, then the same pixel f
 An input folder is scanned for images; a file that cannot be decoded is listed in
 ``stats.json`` under ``skipped`` and the others go on. A single explicit file that
 cannot be decoded is a :class:`UserError`. Images whose three outputs already exist
-are not computed again unless ``overwrite`` (per-item resume, as hloc does).
+are not computed again unless ``overwrite`` (per-item resume, as hloc does). The pipeline
+writes into a fresh folder and so overwrites; it resumes from a partial area instead
+(:mod:`core.partial`): finished images are saved there a batch at a time, and a rerun after
+a kill copies them back instead of segmenting them again.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ from tqdm import tqdm
 from core.atomic import write_json_atomic
 from core.errors import UserError
 from core.fanout import fan_out, in_ray_task
+from core.images import imread
+from core.partial import ItemFiles, PartialStore, digest, file_digest, restore
 from core.workspace import STATS_JSON
 from segmentation.io import FEATURES_SCHEMA, IMAGE_SUFFIXES, read_gray, write_features, write_grid, write_mask
 from segmentation.model import STRIDE, GridNet, fuse_for_inference, load_checkpoint, native_input_px, resolve_device
@@ -41,6 +46,10 @@ from segmentation.widths import WidthConfig, WidthPair, width_pairs
 #: The shipped CPU model (see ``segmentation/weights/MODEL_CARD.md``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gridnet_cpu.pt"
 STATS_SCHEMA = "towerscan.segmentation-stats/1"
+PARTIAL_BATCH = 16
+"""Images saved to the partial area at a time: a kill loses at most this many (seconds each with the CNN)."""
+ROW_JSON = "row.json"
+"""A saved image's ``per_image`` row of ``stats.json``, beside its three outputs in the partial area."""
 
 
 class SegmentConfig(BaseModel):
@@ -171,7 +180,7 @@ def segment_image(
 
 def _reused_row(name: str, mask_path: Path, features_path: Path) -> dict:
     """Per-image statistics of outputs left by an earlier run, read back so ``stats.json`` covers every image."""
-    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+    mask = imread(mask_path, cv2.IMREAD_GRAYSCALE)
     segments = json.loads(features_path.read_text())["segments"]
     return {
         "image": name,
@@ -192,17 +201,21 @@ class SegmentBatch:
     explicit: bool = False
     overwrite: bool = False
     progress: bool = True
+    partial: PartialStore | None = None
+    """Where finished images are saved, ``partial_batch`` at a time, and taken back from (None: nowhere)."""
+    partial_batch: int = PARTIAL_BATCH
 
 
 @dataclass
 class BatchResult:
-    """What :func:`segment_batch` did: the model it used, a row per segmented or reused image, and the
-    undecodable images."""
+    """What :func:`segment_batch` did: the model it used, a row per segmented or reused image, the
+    undecodable images, and how many images came from an interrupted run's partial area."""
 
     model: dict
     per_image: list[dict] = field(default_factory=list)
     skipped: list[dict] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
+    resumed: int = 0
 
 
 def segment_batch(batch: SegmentBatch) -> BatchResult:
@@ -215,11 +228,20 @@ def segment_batch(batch: SegmentBatch) -> BatchResult:
     model, model_json = _model_info(config)
     device = resolve_device(config.device)
     result = BatchResult(model_json)
+    saved = batch.partial.index() if batch.partial is not None else {}
+    pending: dict[str, ItemFiles] = {}
     for path in tqdm(batch.files, desc="segment", unit="img", disable=None if batch.progress else True):
         outputs = [out_dir / f"{path.stem}{s}" for s in (".mask.png", ".grid.png", ".features.json")]
         if not batch.overwrite and all(p.exists() for p in outputs):
             result.reused.append(path.name)
             result.per_image.append(_reused_row(path.name, outputs[0], outputs[2]))
+            continue
+        # The name too: features.json records it, so the same pixels under another name are another item.
+        key = digest(path.name, file_digest(path)) if batch.partial is not None else ""
+        if key in saved:
+            restore(saved[key], {p.name: p for p in outputs})
+            result.per_image.append(json.loads((saved[key] / ROW_JSON).read_text(encoding="utf-8")))
+            result.resumed += 1
             continue
         t0 = time.monotonic()
         try:
@@ -233,15 +255,27 @@ def segment_batch(batch: SegmentBatch) -> BatchResult:
         write_mask(outputs[0], mask)
         write_grid(outputs[1], probs)
         write_features(outputs[2], features_document(path, gray.shape, geometry, model_json, segments, pairs, lines))
-        result.per_image.append({"image": path.name, **stats, "seconds": round(time.monotonic() - t0, 3)})
+        row = {"image": path.name, **stats, "seconds": round(time.monotonic() - t0, 3)}
+        result.per_image.append(row)
+        if batch.partial is not None:
+            pending[key] = {**{p.name: p for p in outputs}, ROW_JSON: json.dumps(row).encode()}
+            if len(pending) == batch.partial_batch:
+                batch.partial.save(pending)
+                pending = {}
+    if batch.partial is not None:
+        batch.partial.save(pending)
     return result
 
 
 def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | None = None,
-            images_per_task: int = 16, overwrite: bool = False, progress: bool = True) -> Path:
+            images_per_task: int = 16, overwrite: bool = False, progress: bool = True,
+            partial_dir: Path | None = None, partial_batch: int = PARTIAL_BATCH) -> Path:
     """Segment images (a folder, one file, or a list of files) into ``out_dir``; returns ``out_dir``.
 
     ``overwrite``: recompute images whose outputs exist (else they are reused); ``progress``: a bar.
+    ``partial_dir``: the partial area (:mod:`core.partial`) finished images are saved to, ``partial_batch`` at a
+    time, and that a rerun takes them back from (``stats.json`` ``reused_items``); the caller removes it once
+    the outputs are in place.
 
     In a Ray task (the Ray executor's segmentation stage) the images go out as Ray tasks of
     ``images_per_task`` each, which asks for a GPU where the cluster has one; elsewhere they
@@ -252,9 +286,13 @@ def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | No
     files, explicit = collect_images(images)
     _require_weights(config)
     started = time.monotonic()
+    partial = None
+    if partial_dir is not None:  # the weights' content decides every image as much as the options do
+        weights = file_digest(config.weights) if config.mode == "cnn" else None
+        partial = PartialStore.open(partial_dir, config.model_dump(mode="json"), weights)
     per_task = images_per_task if in_ray_task() else max(1, len(files))
-    batches = [SegmentBatch(files[i:i + per_task], out_dir, config, explicit, overwrite, progress)
-               for i in range(0, len(files), per_task)]
+    batches = [SegmentBatch(files[i:i + per_task], out_dir, config, explicit, overwrite, progress, partial,
+                            partial_batch) for i in range(0, len(files), per_task)]
     results = fan_out(segment_batch, batches, num_gpus=1.0 if config.mode == "cnn" else 0.0, name="segment")
     per_image = [row for result in results for row in result.per_image]
     skipped = [row for result in results for row in result.skipped]
@@ -273,6 +311,7 @@ def segment(images: list[Path] | Path, out_dir: Path, config: SegmentConfig | No
         "per_image": per_image,
         "skipped": skipped,
         "reused": reused,
+        "reused_items": sum(result.resumed for result in results),
         "config": config.model_dump(mode="json"),
         "timings_s": {"total": round(time.monotonic() - started, 3)},
     }

@@ -3,8 +3,8 @@
 Two runs of a job (on two executors, or one killed and resumed) must give the same
 ``cracks.json`` numbers to 1e-6 and the same report files, PDF timestamps aside. With
 ``sfm: {num_threads: 1}`` every stage of the chain is repeatable, so the comparison is
-strict everywhere: every file of every stage folder is compared, JSON as numbers (timings
-and the workspace's own path left out), the PDF as its text (its creation time and ID
+strict everywhere: every file of every stage folder is compared, JSON as numbers (timings,
+``reused_items``, and the workspace's own path left out), the PDF as its text (its creation time and ID
 differ, and the processing time it states), the CNN's 16-bit confidence grids to one step
 of 1/65535 (torch's sums depend on its thread count, and Ray gives a 1-CPU task one
 thread: a cell on a rounding boundary moves by a step), everything else byte for byte.
@@ -22,6 +22,8 @@ import cv2
 import numpy as np
 
 TIMING_KEYS = frozenset({"timings_s", "seconds", "depth_timings_s", "depth_s_per_megapixel", "duration_s"})
+RUN_KEYS = TIMING_KEYS | {"reused_items"}
+"""What differs between runs of one job: the timings, and how many items a resumed run took from its partial area."""
 
 
 def files(folder: Path) -> list[str]:
@@ -37,9 +39,10 @@ def without_workspace(text: str, workspace: Path) -> str:
 
 
 def comparable(document: Any, workspace: Path) -> Any:
-    """A JSON document less its timings, with the workspace's path replaced by a placeholder."""
+    """A JSON document less what differs between runs (``RUN_KEYS``), with the workspace's path replaced by a
+    placeholder."""
     if isinstance(document, dict):
-        return {key: comparable(value, workspace) for key, value in document.items() if key not in TIMING_KEYS}
+        return {key: comparable(value, workspace) for key, value in document.items() if key not in RUN_KEYS}
     if isinstance(document, list):
         return [comparable(value, workspace) for value in document]
     if isinstance(document, str):

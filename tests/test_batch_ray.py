@@ -6,23 +6,34 @@ same results (:mod:`tests.outputs`: ``cracks.json`` to 1e-6, the same report fil
 single-threaded COLMAP makes every stage repeatable). On Ray the CNN job's segmentation
 fans out as Ray tasks of four images. Ray's scratch folder and ``HOME`` (it writes ``~/.ray/auth_token``)
 are in pytest's temporary folder.
+
+A second local instance, started once in this process with one logical GPU, runs stage-like tasks that fan
+out GPU tasks, as segmentation and torch dense do: they must finish (they deadlocked while a stage task held
+the GPU).
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+# Before Ray is imported (it reads this once): the instance this module starts in-process binds to 127.0.0.1,
+# as the one the command line starts does (docs/cluster.md, Security).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'towerscan[cluster]')")
 
-from core.errors import UserError  # noqa: E402
+from core.errors import EXIT_FAILED, EXIT_TRANSIENT, EXIT_USAGE, UserError, is_transient  # noqa: E402
+from core.fanout import fan_out, ray_resources  # noqa: E402
 from flightplan.plan import write_plan  # noqa: E402  (after the skip: nothing to import without Ray)
 from flightplan.planner import make_plan  # noqa: E402
 from flightplan.spec import load_inspection_spec  # noqa: E402
@@ -31,7 +42,7 @@ from tests.contracts import assert_conforms  # noqa: E402
 from tests.fixtures import STRUCTURE, TOWER  # noqa: E402
 from tests.outputs import assert_same_results  # noqa: E402
 from workflows.batch import JobResult, run_batch  # noqa: E402
-from workflows.ray_executor import run_batch_ray, stage_resources  # noqa: E402
+from workflows.ray_executor import run_batch_ray, stage_resources, task_failure  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -69,14 +80,20 @@ def jobs(tmp_path_factory) -> list[Path]:
     return paths
 
 
+def ray_home(tmp_path_factory: pytest.TempPathFactory, patch: pytest.MonkeyPatch, name: str) -> Path:
+    """A short scratch folder (Ray's socket paths must stay under 107 characters), made HOME through ``patch``
+    for a Ray started here: no usage reports, no cluster address from the environment."""
+    scratch = tmp_path_factory.mktemp(name)
+    patch.setenv("HOME", str(scratch))
+    patch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    patch.delenv("RAY_ADDRESS", raising=False)
+    return scratch
+
+
 @pytest.fixture
 def ray_scratch(tmp_path_factory, monkeypatch) -> Path:
-    """A short scratch folder (Ray's socket paths must stay under 107 characters) that is also HOME."""
-    scratch = tmp_path_factory.mktemp("ray")
-    monkeypatch.setenv("HOME", str(scratch))
-    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
-    monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    return scratch
+    """:func:`ray_home` for one test."""
+    return ray_home(tmp_path_factory, monkeypatch, "ray")
 
 
 def test_ray_batch_matches_the_local_batch(jobs, tmp_path, ray_scratch):
@@ -127,10 +144,25 @@ def test_resource_hints_only_where_the_cluster_has_them():
     cpu_only = {"CPU": 2.0, "memory": 4 * 2**30}
     assert stage_resources("segmentation", cpu_only) == {"num_cpus": 1}
     assert stage_resources("sfm", cpu_only) == {"num_cpus": 1, "memory": 2 * 2**30}
+    assert ray_resources(cpu_only, num_gpus=1.0) == {"num_cpus": 1}  # no GPU to wait for: runs on a CPU
     with_gpu = {"CPU": 16.0, "GPU": 1.0, "memory": 64 * 2**30}
-    assert stage_resources("segmentation", with_gpu)["num_gpus"] == 1
-    assert stage_resources("dense", with_gpu) == {"num_cpus": 1, "num_gpus": 1, "memory": 4 * 2**30}
-    assert "num_gpus" not in stage_resources("frames", with_gpu)
+    # The GPU stages' tasks hold no GPU while their fanned-out tasks, which ask for one, run.
+    assert stage_resources("segmentation", with_gpu) == {"num_cpus": 1}
+    assert stage_resources("dense", with_gpu) == {"num_cpus": 1, "memory": 4 * 2**30}
+    assert ray_resources(with_gpu, num_gpus=1.0) == {"num_cpus": 1, "num_gpus": 1.0}
+    assert ray_resources({"CPU": 4.0, "GPU": 0.5}, num_gpus=1.0)["num_gpus"] == 0.5  # no more than there is
+
+
+def test_ray_task_failures_read_as_the_exit_code_table_says():
+    lost = task_failure("dense", ray.exceptions.WorkerCrashedError())
+    assert lost == (EXIT_TRANSIENT, "towerscan: stage dense failed: Ray task lost (WorkerCrashedError) "
+                                    "(details in the workspace's logs/)")
+    raised = ray.exceptions.RayTaskError("run_stage", "Traceback ...", ImportError("no module named torch"))
+    code, line = task_failure("segmentation", raised)
+    assert code == EXIT_FAILED and line.startswith("towerscan: stage segmentation failed: in its Ray worker: ")
+    full = ray.exceptions.RayTaskError("run_stage", "Traceback ...", OSError(errno.ENOSPC, "No space", "/w/x.png"))
+    assert task_failure("segmentation", full) == (EXIT_USAGE, "towerscan: stage segmentation failed: disk full "
+                                                              "writing /w/x.png")
 
 
 def test_bad_job_is_reported_before_ray_starts(tmp_path, ray_scratch):
@@ -147,3 +179,57 @@ def test_address_is_for_the_ray_executor(jobs, tmp_path, capsys):
     assert main(["batch", str(jobs[0]), "-w", str(tmp_path / "b"), "--address", "127.0.0.1:6379"]) == 2
     assert "--address is for --executor ray" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()  # refused before anything ran
+
+
+@pytest.fixture(scope="module")
+def one_gpu_ray(tmp_path_factory) -> Iterator[dict[str, float]]:
+    """A local Ray instance of 2 CPUs and 1 GPU, for this module's tests that use Ray in this process (started
+    once: it takes seconds). The GPU is a logical resource: Ray schedules by it, no GPU need be there. Its tests
+    come last in the module: test_bad_job_is_reported_before_ray_starts needs no Ray running."""
+    with pytest.MonkeyPatch.context() as patch:
+        scratch = ray_home(tmp_path_factory, patch, "ray1gpu")
+        ray.init(num_cpus=2, num_gpus=1, include_dashboard=False, _temp_dir=str(scratch / "t"), log_to_driver=False)
+        # The tasks below are this module's functions, sent by value: by name, every new worker would import
+        # this module and all it imports (the simulator, the planner), seconds each on a busy machine.
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        try:
+            yield ray.cluster_resources()
+        finally:
+            ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+            ray.shutdown()
+
+
+def gpu_item(index: int) -> tuple[int, list[int]]:
+    """A fanned-out task of :func:`gpu_stage`: its item and the GPUs Ray gave it."""
+    return index, [int(gpu) for gpu in ray.get_gpu_ids()]
+
+
+def gpu_stage(items: int) -> list[tuple[int, list[int]]]:
+    """A stage task that fans its work out as tasks asking for a GPU each, as segmentation and torch dense do."""
+    return fan_out(gpu_item, range(items), num_gpus=1.0, name="gpu-item")
+
+
+def test_gpu_stages_finish_on_a_one_gpu_cluster(one_gpu_ray):
+    assert one_gpu_ray["GPU"] == 1
+    stage = ray.remote(gpu_stage)
+    begin = time.perf_counter()
+    # Two jobs' GPU stages at once, with the stage tasks' own resources, and a stage of one item (which still goes
+    # out as a task of its own, so that it holds the GPU it uses).
+    tasks = [stage.options(**stage_resources(name, one_gpu_ray)).remote(items)
+             for name, items in (("segmentation", 3), ("dense", 2), ("segmentation", 1))]
+    results = ray.get(tasks, timeout=60)
+    print(f"three GPU stages on one GPU: {time.perf_counter() - begin:.1f} s")
+    assert results == [[(0, [0]), (1, [0]), (2, [0])], [(0, [0]), (1, [0])], [(0, [0])]]
+
+
+def end_worker() -> None:
+    """End this process at once, without a word, as the out-of-memory killer does."""
+    os._exit(1)
+
+
+def test_a_lost_worker_is_a_transient_failure(one_gpu_ray):
+    with pytest.raises(ray.exceptions.RayError) as lost:
+        ray.get(ray.remote(end_worker).options(max_retries=0).remote(), timeout=60)
+    code, line = task_failure("sfm", lost.value)
+    assert code == EXIT_TRANSIENT and is_transient(code)
+    assert line.startswith("towerscan: stage sfm failed: Ray task lost (")

@@ -9,11 +9,14 @@ import pytest
 from core.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_OK,
     EXIT_TRANSIENT,
     EXIT_USAGE,
     StageFailed,
     UserError,
+    WorkerLost,
     exit_status,
+    is_transient,
 )
 from core.workspace import STAGE_NAMES, StageName, Workspace
 
@@ -38,10 +41,17 @@ def _stage_failed(cause: BaseException) -> StageFailed:
     (OSError(errno.ENOSPC, "No space left on device", "/w/plan.json"), EXIT_USAGE,
      "towerscan: error: disk full writing /w/plan.json"),
     (ConnectionError("head node gone"), EXIT_TRANSIENT, "towerscan: error: head node gone"),
+    (_stage_failed(WorkerLost("node died")), EXIT_TRANSIENT,
+     "towerscan: stage dense failed: WorkerLost: node died (details in the workspace's logs/)"),
     (PermissionError(errno.EACCES, "Permission denied"), EXIT_FAILED, "towerscan: error: [Errno 13] Permission denied"),
 ])
 def test_every_error_has_one_code_and_one_line(error, code, line):
     assert exit_status(error) == (code, line)
+
+
+def test_transient_codes_are_retried():
+    assert is_transient(EXIT_TRANSIENT) and is_transient(-9)  # -9: the child was killed (SIGKILL); the rerun resumes
+    assert not any(is_transient(code) for code in (EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED))
 
 
 def test_the_workspace_names_its_stages_and_files(tmp_path):

@@ -123,6 +123,7 @@ def test_sigkill_at_random_moments_then_resume(tiny_job, tmp_path):
     final = subprocess.run(cli("run", str(tiny_job), "-w", str(work)), capture_output=True, text=True, timeout=300)
     assert final.returncode == 0, final.stderr[-2000:]
     assert check_not_half_written(work, reference) == []  # nothing left behind by any of the kills
+    assert not list(work.glob("*.partial"))  # the stages' partial areas go once the stages have finished
     manifest = manifest_of(work)
     assert list(manifest["stages"]) == names
     assert all(record["state"] == "done" for record in manifest["stages"].values())

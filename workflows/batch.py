@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from core.atomic import write_json_atomic
-from core.errors import EXIT_TRANSIENT, UserError
+from core.errors import UserError, is_transient
 from core.threads import share_environment
 from core.workspace import Workspace
 from pipeline.job import JobSpec, load_job
@@ -96,10 +96,6 @@ def run_job_process(job_path: Path, workspace: Path, environment: dict[str, str]
     return process.returncode, (lines[-1] if lines else process.stderr.strip()[-300:])
 
 
-def _transient(code: int) -> bool:
-    return code == EXIT_TRANSIENT or code < 0  # < 0: killed by a signal; the rerun resumes
-
-
 class BatchRun:
     """A batch in progress: its results and their summary file."""
 
@@ -133,10 +129,10 @@ class BatchRun:
         for attempt in range(retries + 1):
             result.attempts = attempt + 1
             code, message = run_job(job_path, workspace.root)
-            if code == 0 or not _transient(code) or attempt == retries:
+            if code == 0 or not is_transient(code) or attempt == retries:
                 break
             delay = backoff_s * 2**attempt
-            log.warning("job %s: transient failure (exit %d), retrying in %.0f s", job.name, code, delay)
+            log.warning("job %s: transient failure (exit %d), retrying in %.3g s", job.name, code, delay)
             time.sleep(delay)
         result.last_stage, result.timings_s, stage_error = job_progress(workspace)
         result.state = "done" if code == 0 else "failed"

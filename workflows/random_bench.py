@@ -24,6 +24,7 @@ from core.atomic import write_text_atomic
 from core.errors import StageFailed, UserError
 from core.fanout import fan_out
 from core.workspace import Workspace
+from core.yamlio import read_yaml
 from flightplan.plan_stage import plan_inspection
 from pipeline.chain import run_job_file
 from reports.rating import classify, crack_class, width_classes
@@ -204,7 +205,7 @@ def run_ablation(prepared: list[PreparedScene], batch_dir: Path, name: str, stag
         manifest = copy.load_manifest()  # the stages to rerun are not in the copy: neither is their record
         manifest["stages"] = {k: v for k, v in manifest.get("stages", {}).items() if k not in rerun}
         copy.save_manifest(manifest)  # atomically, so the baseline's manifest (a hard link) is left as it was
-        job = yaml.safe_load(scene.job_path.read_text())
+        job, _ = read_yaml(scene.job_path)
         job["stages"] = _merged(job.get("stages") or {}, stages)
         job_path = write_text_atomic(scene.job_path.with_name(f"job-{slug}.yaml"),
                                      yaml.safe_dump(job, sort_keys=False))

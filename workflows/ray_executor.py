@@ -8,10 +8,15 @@ skipping, resuming and atomic outputs stay the runner's and the workspace holds 
 what a local run would write. Workspaces, job YAMLs and the jobs' inputs must therefore
 be on a filesystem every node sees at the same path (docs/cluster.md).
 
-Retries, backoff and ``summary.json`` are :class:`workflows.batch.BatchRun`'s, so the
-summary has the same schema and meaning on both executors. A task whose worker or node
-dies counts as a transient failure (like a local process killed by a signal) and the
-job is retried; the rerun resumes from its last finished stage.
+Retries, backoff and ``summary.json`` are :class:`workflows.batch.BatchRun`'s, and exit codes
+:func:`core.errors.exit_status`'s, so the summary has the same schema and meaning on both
+executors. A task whose worker or node dies counts as a transient failure (like a local
+process killed by a signal) and the job is retried; the rerun resumes from its last finished stage.
+
+A stage task asks for no GPU, even for the stages that use one: their GPU work is fanned out
+(:func:`core.fanout.fan_out`) as tasks that each ask for the GPU, and a stage task waiting for
+them in ``ray.get`` would hold its GPU meanwhile (Ray hands back only CPUs there): on a cluster
+with one GPU they would wait for it forever.
 """
 
 from __future__ import annotations
@@ -23,21 +28,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from core.errors import EXIT_OK, StageFailed, UserError, exit_status
+from core.errors import EXIT_OK, StageFailed, UserError, WorkerLost, exit_status
 from core.fanout import ray_resources
 from core.workspace import StageName
 from workflows.batch import JobResult, load_batch, run_batch
 
 log = logging.getLogger(__name__)
 
-GPU_STAGES = frozenset({StageName.SEGMENTATION, StageName.DENSE})
-"""Stages that use a GPU when they have one (the CNN, PatchMatch / torch depth maps)."""
-
 MEMORY_HINTS_BYTES = {StageName.SFM: 4 * 2**30, StageName.DENSE: 4 * 2**30, StageName.MESH: 4 * 2**30}
 """Memory to reserve for the stages that hold a whole model (capped at half of the smallest node)."""
-
-TRANSIENT_CODE = -1
-"""Exit code given to a task lost with its worker or node: negative, like a local process killed by a signal."""
 
 
 def _require_ray() -> Any:
@@ -69,14 +68,30 @@ def run_stage(job_path: str, workspace: str, stage: str) -> tuple[int, str]:
 
 
 def stage_resources(stage: str, cluster: dict[str, float]) -> dict[str, Any]:
-    """Ray resource options for one stage task, given ``ray.cluster_resources()``.
+    """Ray resource options for one stage task, given ``ray.cluster_resources()``: 1 CPU, no GPU (the module
+    docstring says why), memory where the cluster can meet it (:func:`core.fanout.ray_resources`).
 
-    Hints are only given where the cluster can meet them (:func:`core.fanout.ray_resources`):
-    a task asking for a GPU on a cluster without one would wait forever instead of running on
-    the CPU. On a real cluster the 4 GiB memory hint is below any node that can run SfM at all.
+    On a real cluster the 4 GiB memory hint is below any node that can run SfM at all.
     """
-    return ray_resources(cluster, num_gpus=1.0 if stage in GPU_STAGES else 0.0,
-                         memory_bytes=MEMORY_HINTS_BYTES.get(stage))
+    return ray_resources(cluster, memory_bytes=MEMORY_HINTS_BYTES.get(stage))
+
+
+def task_failure(stage: str, err: Exception) -> tuple[int, str]:
+    """The exit code and line (:func:`core.errors.exit_status`) of a stage task that Ray could not finish.
+
+    ``err`` is what ``ray.get`` raised: a task that raised (``run_stage`` returns the stage's own errors,
+    so an import or pickling bug) fails as its error would; a task lost with its worker or node (out of
+    memory, node gone) is transient, so the batch retries the job and the rerun resumes.
+    """
+    import ray.exceptions
+
+    if isinstance(err, ray.exceptions.RayTaskError):
+        failure = StageFailed(stage, f"in its Ray worker: {str(err).splitlines()[0]}")
+        failure.__cause__ = err.cause
+    else:
+        failure = StageFailed(stage, f"Ray task lost ({type(err).__name__})")
+        failure.__cause__ = WorkerLost(str(err))
+    return exit_status(failure)
 
 
 def ray_run_job(ray: Any, stages: list[str]) -> Callable[[Path, Path], tuple[int, str]]:
@@ -93,13 +108,11 @@ def ray_run_job(ray: Any, stages: list[str]) -> Callable[[Path, Path], tuple[int
                                   **stage_resources(stage, cluster))
             try:
                 code, message = ray.get(task.remote(str(Path(job_path).resolve()), str(workspace.resolve()), stage))
-            except ray.exceptions.RayTaskError as err:  # run_stage catches all: an import or pickling bug
-                return 1, f"towerscan: stage {stage} failed in its Ray worker: {str(err).splitlines()[0]}"
-            except ray.exceptions.RayError as err:  # worker or node lost, object lost, out of memory: retry
-                return TRANSIENT_CODE, f"towerscan: stage {stage}: Ray task lost ({type(err).__name__})"
-            if code != 0:
+            except ray.exceptions.RayError as err:
+                return task_failure(stage, err)
+            if code != EXIT_OK:
                 return code, message
-        return 0, ""
+        return EXIT_OK, ""
 
     return run
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import Literal
 
 from reconstruction.dense.colmap_cuda import ColmapUnavailable, colmap_depth_maps
@@ -15,12 +16,14 @@ Backend = Literal["auto", "colmap", "torch"]
 
 
 def compute_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], backend: Backend = "auto",
-                       options: TorchDepthOptions | None = None,
-                       log: logging.Logger | None = None) -> DepthMaps:
+                       options: TorchDepthOptions | None = None, log: logging.Logger | None = None,
+                       partial_dir: Path | None = None) -> DepthMaps:
     """Write geometric depth and normal maps for ``plans`` into ``workspace``.
 
     ``auto`` tries COLMAP's CUDA PatchMatch and falls back to the torch backend (logged);
     ``colmap`` insists on it (raises :class:`ColmapUnavailable`); ``torch`` never tries it.
+    ``partial_dir``: where the torch backend saves finished views for a rerun after a kill (COLMAP's
+    PatchMatch runs all views in one call, so it has no finished views to save).
     """
     log = log or logging.getLogger("towerscan.dense")
     options = options or TorchDepthOptions()
@@ -35,4 +38,4 @@ def compute_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], backend
             if backend == "colmap":
                 raise
             log.info("COLMAP PatchMatch unavailable (%s); using the torch backend", err)
-    return torch_depth_maps(workspace, plans, options)
+    return torch_depth_maps(workspace, plans, options, partial_dir)

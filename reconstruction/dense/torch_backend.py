@@ -1,11 +1,19 @@
-"""The torch depth backend over a dense workspace: sweep every view, cross-check, add normals, write maps."""
+"""The torch depth backend over a dense workspace: sweep every view, cross-check, add normals, write maps.
+
+Given a partial area (:mod:`core.partial`), each view's finished pass (its sweep, its check) is saved there
+as a batch of its own (a view takes seconds), keyed by what decides it: its and its sources' undistorted
+images, cameras and plan, and for the check the keys of the sweeps it reads. A rerun after a kill copies
+the saved maps back instead of computing them again.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Annotated
 
 import cv2
@@ -15,6 +23,8 @@ import torch
 from pydantic import Field
 
 from core.fanout import fan_out
+from core.images import imread
+from core.partial import PartialStore, digest, file_digest, restore
 from reconstruction.dense.consistency import PosedDepth, consistent_views
 from reconstruction.dense.diagnose import ViewQuality
 from reconstruction.dense.mapio import read_map, write_map
@@ -52,6 +62,8 @@ class DepthMaps:
     qualities: list[ViewQuality] = field(default_factory=list)
     megapixels: float = 0.0
     timings_s: dict[str, float] = field(default_factory=dict)
+    reused: int = 0
+    """View passes (sweeps, checks) taken from an interrupted run's partial area."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -91,7 +103,7 @@ class ViewCamera:
 
 
 def _view(camera: ViewCamera, workspace: DenseWorkspace, device: torch.device) -> View:
-    gray = cv2.imread(str(workspace.images_dir / camera.name), cv2.IMREAD_GRAYSCALE)
+    gray = imread(workspace.images_dir / camera.name, cv2.IMREAD_GRAYSCALE)
     if gray is None:
         raise FileNotFoundError(f"{workspace.images_dir / camera.name}: cannot read the undistorted image")
     return View(torch.from_numpy(gray.astype(np.float32) / 255.0).to(device), camera.K, camera.R, camera.t)
@@ -101,6 +113,22 @@ def _posed(camera: ViewCamera, workspace: DenseWorkspace, device: torch.device) 
     """A view's photometric depth map, as :func:`sweep_view` left it, with its camera."""
     depth = torch.from_numpy(read_map(workspace.depth_path(camera.name, "photometric"))).to(device)
     return PosedDepth(depth, camera.K, camera.R, camera.t)
+
+
+OUTCOME_JSON = "outcome.json"
+"""A saved pass's outcome (:class:`SweepOutcome`, :class:`CheckOutcome`), beside its maps in the partial area."""
+
+
+@dataclass(frozen=True)
+class ViewResume:
+    """Where a view's finished passes are saved (``store``, under the two keys) and, from an interrupted
+    run, taken back from (``swept``, ``checked``: the saved items, None where that pass must run)."""
+
+    store: PartialStore
+    sweep_key: str
+    check_key: str
+    swept: Path | None = None
+    checked: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -113,6 +141,7 @@ class ViewTask:
     plan: ViewPlan
     options: TorchDepthOptions
     cameras: dict[int, ViewCamera]
+    resume: ViewResume | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +151,7 @@ class SweepOutcome:
     textured: float
     sharpness: float
     seconds: float
+    reused: bool = False
 
 
 @dataclass(frozen=True)
@@ -133,27 +163,52 @@ class CheckOutcome:
     written: bool
     consistency_s: float
     normals_and_write_s: float
+    reused: bool = False
+
+
+def _save_pass(store: PartialStore, key: str, maps: dict[str, Path], outcome: SweepOutcome | CheckOutcome) -> None:
+    """Save a view's finished pass: its maps (``{name in the item: map}``) and its outcome (less ``reused``)."""
+    document = {k: v for k, v in asdict(outcome).items() if k != "reused"}
+    store.save({key: {**maps, OUTCOME_JSON: json.dumps(document).encode()}})
+
+
+def _saved_outcome(item: Path) -> dict:
+    """A saved pass's outcome, marked as reused."""
+    return {**json.loads((item / OUTCOME_JSON).read_text(encoding="utf-8")), "reused": True}
 
 
 def sweep_view(task: ViewTask) -> SweepOutcome:
     """First pass, one view: the plane sweep against its sources, written as its photometric depth map."""
     device = resolve_device(task.options.device)
-    plan, cameras = task.plan, task.cameras
+    plan, cameras, resume = task.plan, task.cameras, task.resume
+    photometric = {"photometric.bin": task.workspace.depth_path(plan.name, "photometric")}
+    if resume is not None and resume.swept is not None:
+        restore(resume.swept, photometric)
+        return SweepOutcome(**_saved_outcome(resume.swept))
     with _threads(task.options.num_threads), torch.no_grad():
         begin = time.perf_counter()
         ref = _view(cameras[plan.image_id], task.workspace, device)
         result = sweep(ref, [_view(cameras[s], task.workspace, device) for s in plan.sources], *plan.depth_range,
                        task.options)
-        write_map(task.workspace.depth_path(plan.name, "photometric"), result.depth.cpu().numpy())
+        write_map(photometric["photometric.bin"], result.depth.cpu().numpy())
         # Scored inside a margin: the undistorter's blank last row and column would dominate a flat image's score.
         sharpness = laplacian_variance((ref.gray[4:-4, 4:-4] * 255).byte().cpu().numpy())
-        return SweepOutcome(float(result.textured.float().mean()), float(sharpness), time.perf_counter() - begin)
+        outcome = SweepOutcome(float(result.textured.float().mean()), float(sharpness), time.perf_counter() - begin)
+    if resume is not None:
+        _save_pass(resume.store, resume.sweep_key, photometric, outcome)
+    return outcome
 
 
 def check_view(task: ViewTask) -> CheckOutcome:
     """Second pass, one view: keep the depths its sources agree with, add normals, write the geometric maps."""
     device = resolve_device(task.options.device)
-    plan, options, cameras = task.plan, task.options, task.cameras
+    plan, options, cameras, resume = task.plan, task.options, task.cameras, task.resume
+    # Named apart in the partial area: the depth and the normal map have the same file name in their folders.
+    maps = {"depth.bin": task.workspace.depth_path(plan.name), "normal.bin": task.workspace.normal_path(plan.name)}
+    if resume is not None and resume.checked is not None:
+        outcome = CheckOutcome(**_saved_outcome(resume.checked))
+        restore(resume.checked, maps if outcome.written else {})
+        return outcome
     with _threads(options.num_threads), torch.no_grad():
         begin = time.perf_counter()
         ref = _posed(cameras[plan.image_id], task.workspace, device)
@@ -167,30 +222,63 @@ def check_view(task: ViewTask) -> CheckOutcome:
         depth = torch.where(defined, depth, 0.0)
         valid = float((depth > 0).float().mean())
         if valid > 0:
-            write_map(task.workspace.depth_path(plan.name), depth.cpu().numpy())
-            write_map(task.workspace.normal_path(plan.name), (normal * defined[..., None]).cpu().numpy())
-        return CheckOutcome(valid, depth.numel() / 1e6, valid > 0, checked - begin, time.perf_counter() - checked)
+            write_map(maps["depth.bin"], depth.cpu().numpy())
+            write_map(maps["normal.bin"], (normal * defined[..., None]).cpu().numpy())
+        outcome = CheckOutcome(valid, depth.numel() / 1e6, valid > 0, checked - begin, time.perf_counter() - checked)
+    if resume is not None:
+        _save_pass(resume.store, resume.check_key, maps if outcome.written else {}, outcome)
+    return outcome
 
 
-def torch_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], options: TorchDepthOptions) -> DepthMaps:
+def _camera_json(camera: ViewCamera) -> dict:
+    """A camera as exact JSON numbers (an array's ``str`` rounds), for item keys."""
+    return {"name": camera.name, "K": camera.K.tolist(), "R": camera.R.tolist(), "t": camera.t.tolist()}
+
+
+def _resumes(workspace: DenseWorkspace, plans: list[ViewPlan], cameras: dict[int, ViewCamera],
+             store: PartialStore) -> dict[int, ViewResume]:
+    """Each planned view's keys in ``store`` and what an interrupted run saved of it (module docstring)."""
+    images = {i: file_digest(workspace.images_dir / camera.name) for i, camera in cameras.items()}
+    sweep_keys = {plan.image_id: digest("sweep", asdict(plan), [(_camera_json(cameras[i]), images[i])
+                                                              for i in (plan.image_id, *plan.sources)])
+                  for plan in plans}
+    saved = store.index()
+    resumes = {}
+    for plan in plans:
+        # A source without a plan has no sweep, and the check reads none for it.
+        check_key = digest("check", sweep_keys[plan.image_id], [sweep_keys.get(s) for s in plan.sources])
+        resumes[plan.image_id] = ViewResume(store, sweep_keys[plan.image_id], check_key,
+                                            saved.get(sweep_keys[plan.image_id]), saved.get(check_key))
+    return resumes
+
+
+def torch_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], options: TorchDepthOptions,
+                     partial_dir: Path | None = None) -> DepthMaps:
     """Depth and normal maps for every planned view, written as ``<image>.geometric.bin``.
 
     Two passes, each a view at a time through :func:`core.fanout.fan_out` (Ray tasks on
     the Ray executor, a GPU each where the cluster has them): the sweep of every view, then,
     once every photometric map exists, the consistency check of each against its sources'.
     The photometric maps are removed at the end: fusion reads the geometric ones.
+    ``partial_dir``: the partial area each finished pass is saved to and a rerun takes it back from (module
+    docstring); the caller removes it once the outputs are in place.
     """
     model = workspace.model()
     needed = sorted({i for plan in plans for i in (plan.image_id, *plan.sources)})
     cameras = {i: ViewCamera.of(model, i) for i in needed}
-    tasks = [ViewTask(workspace, plan, options, {i: cameras[i] for i in (plan.image_id, *plan.sources)})
-             for plan in plans]
+    resumes: dict[int, ViewResume] = {}
+    if partial_dir is not None:  # the device too: CUDA's sums need not match the CPU's
+        store = PartialStore.open(partial_dir, options.model_dump(mode="json"), str(resolve_device(options.device)))
+        resumes = _resumes(workspace, plans, cameras, store)
+    tasks = [ViewTask(workspace, plan, options, {i: cameras[i] for i in (plan.image_id, *plan.sources)},
+                      resumes.get(plan.image_id)) for plan in plans]
     swept = fan_out(sweep_view, tasks, num_gpus=1.0, name="depth-sweep")
     checked = fan_out(check_view, tasks, num_gpus=1.0, name="depth-check")
     for plan in plans:
         workspace.depth_path(plan.name, "photometric").unlink(missing_ok=True)
     median_sharpness = float(np.median([outcome.sharpness for outcome in swept])) or 1.0
-    report = DepthMaps("torch", str(resolve_device(options.device)), [])
+    report = DepthMaps("torch", str(resolve_device(options.device)), [],
+                       reused=sum(outcome.reused for outcome in [*swept, *checked]))
     for plan, sweep_outcome, check in zip(plans, swept, checked, strict=True):
         report.qualities.append(ViewQuality(plan.name, sweep_outcome.textured, check.valid,
                                             sweep_outcome.sharpness / median_sharpness))

@@ -4,7 +4,8 @@
 
 Serves ``towerscan review`` on a free port for the time it takes, opens the page in Debian's Chromium
 (Playwright), selects the crack the list puts first (the most severe), and writes ``review-page.png`` and
-``review-model.png`` (the textured model as the page's default camera shows it, the crack tubes hidden), reduced to small PNGs.
+``review-model.png`` (the textured model as the page's default camera shows it, the crack tubes hidden),
+reduced to small PNGs.
 Nothing in the workspace is changed. Prints the time each step took and writes them as JSON (``--json``).
 """
 
