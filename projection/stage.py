@@ -2,7 +2,8 @@
 
 Reads the georegistered cameras (``sfm/model``), the surface mesh (``mesh/``) and the
 per-image crack features (``segmentation/``); writes ``projection/cracks.json``
-(``towerscan.cracks/1``) and ``projection/stats.json``. Tolerances are in GSD, taken
+(``towerscan.cracks/1``; ids by place, kept from the cracks.json it replaces and a previous inspection's:
+:mod:`projection.ids`) and ``projection/stats.json``. Tolerances are in GSD, taken
 from the projection itself (median hit distance / focal length), so one set of options
 serves any camera and standoff.
 """
@@ -25,11 +26,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
 from core.atomic import write_json_atomic
+from core.documents import read_document
 from core.errors import UserError
 from core.partial import PartialStore, file_digest
 from core.workspace import CRACKS_JSON, STATS_JSON
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
+from projection.ids import PREVIOUS_INSPECTION, RERUN, EarlierCracks, assign_ids
 from projection.joints import ImageLines, JointFilter, ends_in_view, is_joint
 from projection.measure import crack_record, resolution_floor_px
 from projection.merge import CollinearRule, MergedCrack, join_collinear, merge_pieces
@@ -95,6 +98,14 @@ class ProjectionOptions(BaseModel):
     wide, found in half its views, would go."""
     unconfirmed_share: float = Field(1.0 / 3.0, ge=0, le=1)
     """... see ``unconfirmed_width_gsd``."""
+    id_tolerance_mm: float = Field(20.0, gt=0)
+    """A crack keeps the id of an earlier crack (the ``cracks.json`` it replaces, a previous inspection's) that it
+    overlaps: a point of one this close to the other overlaps it (projection.ids). Placement repeats to about
+    2 mm between runs on the same images and to a few mm across inspections; the next crack is 30 mm away and
+    more on the random scenes."""
+    id_min_overlap: float = Field(0.5, gt=0, le=1)
+    """... and at least this share of each one's length overlaps the other: a crack that grew to more than
+    twice its length, or a short one lying along a long one, is another crack."""
     joint_min_length_gsd: float = Field(100.0, gt=0)
     """A straight level or plumb line at least this long ..."""
     joint_max_rms_gsd: float = Field(1.0, ge=0)
@@ -277,12 +288,15 @@ def _resume(partial_dir: Path, model_dir: Path, mesh_path: Path, features_dir: P
 def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir: Path,
                    structure: CylinderSpec | FrustumSpec | BoxSpec | None = None,
                    options: ProjectionOptions | None = None, origin: dict | None = None,
-                   partial_dir: Path | None = None) -> list[Path]:
+                   partial_dir: Path | None = None, previous_path: Path | None = None,
+                   previous_inspection_path: Path | None = None) -> list[Path]:
     """Project, merge and measure; write ``cracks.json`` and ``stats.json`` into ``out_dir``.
 
     ``partial_dir``: the partial area (:mod:`core.partial`) each image's projection is saved to, a batch at a
     time, and a rerun after a kill replays them from (``stats.json`` ``reused_items``); the caller removes it
-    once the outputs are in place."""
+    once the outputs are in place. ``previous_path``: the ``cracks.json`` this run replaces (absent or unreadable:
+    none), ``previous_inspection_path``: a previous inspection's; cracks found again keep their ids
+    (:mod:`projection.ids`)."""
     options = options or ProjectionOptions()
     begin = time.perf_counter()
     views = load_views(model_dir)
@@ -328,11 +342,12 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     floor_mm = resolution_floor_px(width_methods(features)) * gsd_mm
     measured, records, confirmed = _measure(kept, sightings, views, caster, structure, gsd_mm, options, floor_mm)
     rejected = _rejections(joint_lines, dropped, measured, records, confirmed)
-    for number, record in enumerate(confirmed, start=1):
-        record["id"] = f"C{number:03d}"
+    retired_ids = assign_ids(confirmed, _earlier_cracks(previous_path, previous_inspection_path),
+                             options.id_tolerance_mm, options.id_min_overlap)
     timings["total"] = time.perf_counter() - begin
     document: dict[str, Any] = {"schema": CRACKS_SCHEMA, "frame": "ENU", "gsd_mm": round(gsd_mm, 5),
-                                "width_floor_mm": round(floor_mm, 5), "cracks": confirmed}
+                                "width_floor_mm": round(floor_mm, 5), "cracks": confirmed,
+                                "retired_ids": retired_ids}
     if origin:
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,
@@ -350,6 +365,36 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
              "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]
+
+
+def _earlier_cracks(previous_path: Path | None, previous_inspection_path: Path | None) -> list[EarlierCracks]:
+    """The earlier documents whose ids the cracks keep: the replaced ``cracks.json``, then a previous inspection's.
+
+    The replaced file is the workspace's own output: one that cannot be read is skipped with a warning (the
+    ids start afresh); a previous inspection the job names must be readable (:class:`UserError`)."""
+    earlier = []
+    if previous_path is not None and Path(previous_path).is_file():
+        try:
+            earlier.append(_matchable_cracks(RERUN, previous_path))
+        except UserError as err:
+            log.warning("%s: its crack ids are not kept (%s)", previous_path, err)
+    if previous_inspection_path is not None:
+        earlier.append(_matchable_cracks(PREVIOUS_INSPECTION, Path(previous_inspection_path)))
+    return earlier
+
+
+def _matchable_cracks(source: str, path: Path) -> EarlierCracks:
+    """The cracks and retired ids of a ``cracks.json``, each crack checked to have what matching reads (a
+    :class:`UserError` if not)."""
+    document = read_document(path, CRACKS_SCHEMA, "cracks")
+    cracks, retired = document.get("cracks"), document.get("retired_ids", [])
+    if not isinstance(cracks, list) or not isinstance(retired, list):
+        raise UserError(f"{path}: 'cracks' and 'retired_ids' must be lists")
+    for number, crack in enumerate(cracks, start=1):
+        if not isinstance(crack, dict) or "id" not in crack or "length_mm" not in crack \
+                or len(crack.get("polyline_m", [])) < 2:
+            raise UserError(f"{path}: crack {number}: needs an id, length_mm and a polyline_m of 2 points or more")
+    return EarlierCracks(source, cracks, tuple(str(crack_id) for crack_id in retired))
 
 
 def _release_unconfirmed_joints(pieces: list, sightings: dict[str, np.ndarray], joint: Callable,

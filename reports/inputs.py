@@ -113,6 +113,10 @@ class ReportInputs:
     previous: dict[str, Any] | None = None
     previous_path: Path | None = None
     missing: list[str] = field(default_factory=list)
+    changed_under_review: list[dict[str, Any]] = field(default_factory=list)
+    """Cracks ``review.yaml`` names (a decision, note, class or edit) whose geometry changed beyond the id
+    tolerance at the projection run that kept their id: the review was made on the cracks.json that run
+    replaced, so its word on them is applied but flagged (:func:`changed_under_review`)."""
 
     @property
     def report_spec(self) -> ReportSpec:
@@ -258,6 +262,22 @@ def _edited(cracks_doc: dict[str, Any], review: Review, structure: RoundSpec | B
     return cracks_doc
 
 
+ID_KEPT_FROM_RERUN = "rerun"
+"""``id_match.source`` of a crack whose id was kept from the cracks.json its projection run replaced
+(``projection.ids.RERUN``)."""
+
+
+def changed_under_review(cracks: list[dict[str, Any]], review: Review) -> list[dict[str, Any]]:
+    """The cracks (as projection wrote them, before the review's edits) that the review names and whose geometry
+    changed since the cracks.json it was made on (``id_match.geometry_changed`` from a rerun)."""
+    named = {crack_id for edit in review.spec.edits for crack_id in edit.ids}
+    named |= set(review.spec.notes) | set(review.spec.classes)
+    return [crack for crack in cracks
+            if (crack.get("id_match") or {}).get("source") == ID_KEPT_FROM_RERUN
+            and crack["id_match"].get("geometry_changed")
+            and (review.decision(crack["id"]) is not None or crack["id"] in named)]
+
+
 def _check_classes(review: Review, count: int) -> None:
     """The inspector's classes must be classes of the job (1 to ``count``)."""
     for crack_id, reviewed in review.spec.classes.items():
@@ -297,6 +317,11 @@ def load_inputs(workspace_dir: Path, job: ReportJob | None = None, plan_path: Pa
         inputs.plan = read_plan(plan_path)
     else:
         missing.append("plan.json: no flight plan; flight figures and planned coverage are not shown")
+    inputs.changed_under_review = changed_under_review(cracks_doc["cracks"], review)
+    for crack in inputs.changed_under_review:
+        log.warning("report: review.yaml: %s: the crack's geometry changed since the review (overlap %.0f %%, "
+                    "length %+.0f mm); its review is applied, check it again", crack["id"],
+                    100.0 * float(crack["id_match"]["overlap"]), float(crack["id_match"]["length_change_mm"]))
     inputs.cracks_doc = _edited(cracks_doc, review, inputs.structure, edit_cracks)
     review.check_ids({c["id"] for c in inputs.all_cracks})
     _check_classes(review, len(inputs.report_spec.width_classes_mm) + 1)

@@ -405,6 +405,11 @@ def _review(content: ReportContent, s: _Styles) -> list[Flowable]:
                              _p(f"Reviewer: {spec.reviewer or DASH}; date: "
                                 f"{spec.date.isoformat() if spec.date else DASH}; file: {inputs.review.path.name}.",
                                 s.body)]
+    if inputs.changed_under_review:
+        story.append(_p("Changed since the review: the projection found these cracks again, under their ids, with "
+                        "a geometry beyond its tolerance of the one reviewed. The review's word on them is applied "
+                        "below; check it again:", s.body))
+        story += [_p(f"\u2022 Warning: {_changed_text(crack)}", s.small) for crack in inputs.changed_under_review]
     if inputs.rejected:
         story.append(_p("Rejected on review (left out of the map, the table, the model and the exports):", s.h2))
         rows = [["ID", "Location", "Length (mm)", "Max. width (mm)", "Reason"]]
@@ -426,6 +431,14 @@ def _review(content: ReportContent, s: _Styles) -> list[Flowable]:
                          _inspector_class(content, crack_id) or DASH, spec.notes.get(crack_id) or DASH])
         story.append(_grid(rows, [20 * mm, 28 * mm, 60 * mm, TEXT_W - 108 * mm], s))
     return story
+
+
+def _changed_text(crack: dict[str, Any]) -> str:
+    """A reviewed crack whose geometry changed, as printed: how much of it overlaps the reviewed one, and its
+    change of length."""
+    match = crack["id_match"]
+    return (f"{crack['id']}: {100.0 * float(match['overlap']):.0f} % overlap with the reviewed crack, length "
+            f"{float(match['length_change_mm']):+.0f} mm.")
 
 
 def _edit_text(edit: ReviewEdit) -> str:

@@ -9,6 +9,7 @@ measurement, against known lengths and widths.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -164,8 +165,36 @@ def test_a_pore_is_not_a_crack(mission, tmp_path):
     (stubby,) = [c for c in found[10.0][1]["rejected_candidates"] if c["reason"].startswith("length under")]
     assert stubby["length_mm"] == pytest.approx(15.0, abs=3.0)
     assert np.linalg.norm(np.mean(stubby["polyline_m"], axis=0) - centre) < 0.005
-    assert [c["id"] for c in found[10.0][0]] == [f"C{k:03d}" for k in range(1, len(truth["cracks"]) + 1)]
+    # The pore took no id: the cracks' ids are those of the run without the rule, which reported it.
+    assert {c["id"] for c in found[10.0][0]} < {c["id"] for c in found[0.0][0]}
     assert evaluate({"cracks": found[10.0][0]}, truth | {"gsd_mm": 0.1})["precision"] == 1.0
+
+
+def test_a_rerun_keeps_the_ids_a_crack_not_found_again_leaves_its_id_unused(mission, tmp_path):
+    """The stage matches its cracks to the cracks.json it replaces: found again, a crack keeps its id; one not
+    found again takes its id along, and a crack new to the rerun gets a new one."""
+    data, truth, features, _ = mission
+    first = json.loads(project_cracks(data / "truth", data / "truth" / "structure.ply", features,
+                                      tmp_path / "first")[0].read_text())["cracks"]
+    assert all(re.match(r"^C-[A-Z]{1,2}-\d{3}-\d{2}$", c["id"]) for c in first) and "id_match" not in first[0]
+    # The longest crack is not found again (its features are gone).
+    fewer = tmp_path / "fewer"
+    fewer.mkdir()
+    longest = max(truth["cracks"], key=lambda c: sum(line.length_m for line in crack_polylines(c)))
+    write_true_features(data, {"cracks": [c for c in truth["cracks"] if c is not longest]}, fewer)
+    written = project_cracks(data / "truth", data / "truth" / "structure.ply", fewer, tmp_path / "second",
+                             previous_path=tmp_path / "first" / "cracks.json")
+    second = json.loads(written[0].read_text())["cracks"]
+    assert_conforms(written[0])
+    assert [c["id"] for c in second] == [c["id"] for c in first[1:]]
+    assert all(c["id_match"]["source"] == "rerun" and not c["id_match"]["geometry_changed"] for c in second)
+    again = project_cracks(data / "truth", data / "truth" / "structure.ply", features, tmp_path / "third",
+                           previous_path=written[0])
+    assert json.loads(written[0].read_text())["retired_ids"] == [first[0]["id"]]
+    third = json.loads(again[0].read_text())["cracks"]
+    # Found again after a run without it: its id was retired (review.yaml may have said why), so it gets the next.
+    assert [c["id"] for c in third[1:]] == [c["id"] for c in second] and third[0]["id"] != first[0]["id"]
+    assert third[0]["id"].rsplit("-", 1)[0] == first[0]["id"].rsplit("-", 1)[0]  # same place, next ordinal
 
 
 def test_a_wide_crack_only_one_view_found_is_dropped(mission, tmp_path):

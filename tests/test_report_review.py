@@ -3,6 +3,7 @@ merges and splits measured anew, decisions and classes honoured; the server's ch
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 
@@ -13,6 +14,7 @@ import trimesh
 from core.errors import UserError
 from pipeline.commands import report_workspace
 from projection.edits import apply_review_edits
+from projection.ids import RERUN, EarlierCracks, assign_ids
 from reports.inputs import load_inputs
 from reports.review import ReviewSpec, dump_review, load_review, with_decision, with_edit
 from tests.contracts import assert_conforms
@@ -173,3 +175,27 @@ def test_edit_and_decision_mistakes_are_one_line_errors(tmp_path, text, message)
     with pytest.raises(UserError, match=message) as caught:
         report_workspace(work)
     assert "\n" not in str(caught.value)
+
+
+def test_a_review_of_a_crack_whose_geometry_changed_is_flagged(tmp_path):
+    """A rerun of the projection keeps C001's id though the crack grew 10 cm: the inspector's acceptance of it is
+    printed with a warning under the review; C002, found again as it was, is not flagged."""
+    work = make_workspace(tmp_path, images=1, plan=False, stats=False)
+    path = work / "projection" / "cracks.json"
+    document = json.loads(path.read_text())
+    replaced = copy.deepcopy(document["cracks"])
+    grown = document["cracks"][0]
+    points = np.asarray(grown["polyline_m"])
+    step = (points[-1] - points[-2]) / np.linalg.norm(points[-1] - points[-2])
+    extension = points[-1] + step * np.linspace(0.01, 0.10, 10)[:, None]
+    grown["polyline_m"] = np.vstack([points, extension]).tolist()
+    grown["widths_mm"] = grown["widths_mm"] + [grown["widths_mm"][-1]] * 10
+    grown["length_mm"] += 100.0
+    assign_ids(document["cracks"], [EarlierCracks(RERUN, replaced)], 20.0, 0.5)
+    assert [c["id"] for c in document["cracks"]] == [c["id"] for c in replaced]
+    path.write_text(json.dumps(document))
+    (work / "review.yaml").write_text("reviewer: B. Reviewer\naccepted: [C001, C002]\n")
+    report_workspace(work)
+    text = pdf_text(work / "report" / "report.pdf")
+    assert "Changed since the review" in text
+    assert "Warning: C001:" in text and "length +100 mm" in text and "Warning: C002" not in text
