@@ -78,6 +78,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate_rig(args: argparse.Namespace) -> int:
+    """Render a scene's stereo rig: a pair, chessboard calibration pairs, rig.yaml and the truth in camera frame."""
+    from simulator.rig import simulate_rig
+
+    print(simulate_rig(Path(args.scene), Path(args.output), scale=args.scale))
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Compare detected cracks with the ground truth (recall, precision, duplicates, errors)."""
     from projection.evaluate import evaluate_files
@@ -258,6 +266,33 @@ def cmd_random_scene(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate_rig(args: argparse.Namespace) -> int:
+    """Calibrate a binocular rig from chessboard pairs (PAIRS/left, PAIRS/right) into rig.yaml."""
+    from stereo.calibration import CalibrationOptions, calibrate_rig, parse_board
+
+    cols, rows = parse_board(args.board)
+    options = CalibrationOptions(cols=cols, rows=rows, square_mm=args.square_mm, min_pairs=args.min_pairs,
+                                 refine_intrinsics=args.refine_intrinsics)
+    print(calibrate_rig(Path(args.pairs), Path(args.output), options))
+    return 0
+
+
+def cmd_pair(args: argparse.Namespace) -> int:
+    """Measure the cracks of one binocular pair in metres (OUT/cracks.json in the left camera's frame, pair.pdf)."""
+    from core.documents import read_document
+    from reports.pair_pdf import write_pair_pdf
+    from segmentation.segment import SegmentConfig
+    from stereo.pair import CRACKS_SCHEMA, PairOptions, measure_pair
+
+    flags = {key: getattr(args, key) for key in ("mode", "weights") if key in args}
+    options = PairOptions(segment=SegmentConfig.model_validate(flags), local_planes=not args.one_plane)
+    out = Path(args.output)
+    cracks_json = measure_pair(Path(args.left), Path(args.right), Path(args.rig), out, options)
+    print(cracks_json)
+    print(write_pair_pdf(read_document(cracks_json, CRACKS_SCHEMA), Path(args.left), out / "pair.pdf"))
+    return 0
+
+
 Command = tuple[str, Callable[[argparse.Namespace], int], Callable[[argparse.ArgumentParser], None]]
 
 
@@ -288,6 +323,14 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--random-cracks", type=_at_least(int, 0), default=0, metavar="N",
                    help="add N seeded random cracks")
     p.add_argument("--max-images", type=_at_least(int, 1), metavar="N", help="stop after N images or frames")
+
+
+def _simulate_rig_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", help="scene YAML with a rig: block (structure, surface, cracks, simulation, rig)")
+    p.add_argument("-o", "--output", required=True,
+                   help="dataset folder (left/, right/, rig.yaml, calibration/, ground_truth.json)")
+    p.add_argument("--scale", type=_scale, default=1.0,
+                   help="scale of the pixel grid, same field of view: over 0, at most 1 (default 1)")
 
 
 def _reconstruct_args(p: argparse.ArgumentParser) -> None:
@@ -404,6 +447,29 @@ def _scale(text: str) -> float:
     return value
 
 
+def _calibrate_rig_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("pairs", help="folder with left/ and right/: chessboard images, the same stems in both")
+    p.add_argument("--board", required=True, metavar="COLSxROWS", help="the board's inner corners, e.g. 9x6")
+    p.add_argument("--square-mm", type=_at_least(float, 0, over=True), required=True, help="side of a square, mm")
+    p.add_argument("-o", "--output", required=True, help="rig.yaml to write")
+    p.add_argument("--min-pairs", type=_at_least(int, 3), default=5, metavar="N",
+                   help="fewest pairs with the board found in both images (default 5)")
+    p.add_argument("--refine-intrinsics", action="store_true",
+                   help="refine both cameras' intrinsics with R, t (default: each camera's own calibration kept)")
+
+
+def _pair_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("left", help="the left image")
+    p.add_argument("right", help="the right image")
+    p.add_argument("--rig", required=True, help="rig.yaml of towerscan calibrate-rig (or of simulate-rig)")
+    p.add_argument("-o", "--output", required=True, help="folder for cracks.json and pair.pdf")
+    p.add_argument("--mode", choices=["cnn", "otsu"], default=argparse.SUPPRESS,
+                   help="segmentation: cnn (default) or the Otsu baseline")
+    p.add_argument("--weights", default=argparse.SUPPRESS, help="checkpoint to use (default: the shipped CPU model)")
+    p.add_argument("--one-plane", action="store_true",
+                   help="project every crack onto the global plane (default: local planes along each crack)")
+
+
 def _random_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help="scene YAML to write")
     p.add_argument("--seed", type=int, help="the scene's seed (default: a new one, printed)")
@@ -416,6 +482,7 @@ COMMANDS: list[Command] = [
     ("plan", cmd_plan, _plan_args),
     ("run", cmd_run, _run_args),
     ("simulate", cmd_simulate, _simulate_args),
+    ("simulate-rig", cmd_simulate_rig, _simulate_rig_args),
     ("reconstruct", cmd_reconstruct, _reconstruct_args),
     ("segment", cmd_segment, _segment_args),
     ("evaluate-seg", cmd_evaluate_seg, _evaluate_seg_args),
@@ -427,6 +494,8 @@ COMMANDS: list[Command] = [
     ("batch", cmd_batch, _batch_args),
     ("demo", cmd_demo, _demo_args),
     ("random-scene", cmd_random_scene, _random_scene_args),
+    ("calibrate-rig", cmd_calibrate_rig, _calibrate_rig_args),
+    ("pair", cmd_pair, _pair_args),
 ]
 
 

@@ -3,7 +3,7 @@
 Every section forbids unknown keys, so a typo such as ``standof_m`` is reported with
 its file and line instead of being silently ignored (the OpenSfM pitfall, STYLE.md).
 ``plan`` reads structure / camera / mission / region; the simulator also reads
-surface, cracks and simulation.
+surface, cracks and simulation, and ``simulate-rig`` the rig.
 """
 
 from __future__ import annotations
@@ -211,6 +211,41 @@ class SimulationSpec(Strict):
     """Seed of the sensor effects (noise, exposure, blur, GPS errors)."""
 
 
+class BoardSpec(Strict):
+    """A planar chessboard for calibrating a rig: inner corners across and down, square size."""
+
+    cols: Annotated[int, Field(ge=3)] = 9
+    rows: Annotated[int, Field(ge=3)] = 6
+    square_mm: PositiveFloat = 25.0
+
+
+class RigSpec(Strict):
+    """A stereo rig looking at one surface point (``towerscan simulate-rig``; CONTRACTS.md, "Rig scenes").
+
+    The left camera's optical axis meets the surface at ``target`` ([face, u_m, h_m] on a box,
+    [azimuth_deg, h_m] on a round structure) after ``distance_m``; at ``tilt_deg`` 0 it runs
+    along the inward normal, and a positive tilt turns it clockwise seen from above (its heading
+    grows, like an azimuth). The right camera sits ``baseline_m`` along the left camera's x axis,
+    turned ``toe_in_deg`` towards the left one about the rig's y axis.
+    """
+
+    baseline_m: PositiveFloat
+    toe_in_deg: Annotated[float, Field(ge=0, lt=45)] = 0.0
+    distance_m: PositiveFloat
+    tilt_deg: Annotated[float, Field(gt=-80, lt=80)] = 0.0
+    camera: CameraField
+    target: list[float | str] = Field(min_length=2, max_length=3)
+    board: BoardSpec = Field(default_factory=BoardSpec)
+    """The chessboard of the calibration pairs (``calibration/``)."""
+    board_poses: Annotated[int, Field(ge=15)] = 16
+    """How many calibration pairs, each at a random pose seen whole by both cameras."""
+
+    @model_validator(mode="after")
+    def _well_formed(self) -> RigSpec:
+        _check_point_forms("rig target", [self.target])
+        return self
+
+
 DEFAULT_CAMERA = "seed002_apsc_85mm"
 """The camera of a spec that names none (CONTRACTS.md: every section but ``structure`` is optional)."""
 
@@ -226,6 +261,8 @@ class InspectionSpec(Strict):
     surface: SurfaceSpec = Field(default_factory=SurfaceSpec)
     cracks: list[CrackSpec] = Field(default_factory=list)
     simulation: SimulationSpec = Field(default_factory=SimulationSpec)
+    rig: RigSpec | None = None
+    """A stereo rig for ``simulate-rig``; plans and missions ignore it."""
 
     @model_validator(mode="after")
     def _consistent(self) -> InspectionSpec:

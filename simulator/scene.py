@@ -49,7 +49,8 @@ def _crack_problem(crack: CrackSpec, chart: Chart) -> tuple[int | None, str] | N
                                                   enumerate(crack.branches, start=1))], chart)
 
 
-def _where(path: Path, lines: dict[tuple[Any, ...], int], key: tuple[Any, ...], parent: tuple[Any, ...]) -> str:
+def where(path: Path, lines: dict[tuple[Any, ...], int], key: tuple[Any, ...], parent: tuple[Any, ...]) -> str:
+    """``file:line`` of a key of the scene, else of its parent section, for one-line errors."""
     line = lines.get(key) or lines.get(parent)
     return f"{path}:{line}" if line else str(path)
 
@@ -62,14 +63,14 @@ def check_cracks(spec: InspectionSpec, chart: Chart, path: Path, lines: dict[tup
             continue
         point, reason = found
         key = ("cracks", number, "points", point) if point is not None else ("cracks", number)
-        raise UserError(f"{_where(path, lines, key, ('cracks', number))}: cracks.{number}: crack {crack.id}: {reason}")
+        raise UserError(f"{where(path, lines, key, ('cracks', number))}: cracks.{number}: crack {crack.id}: {reason}")
     for number, mark in enumerate(spec.surface.marks):
         found = _paths_problem([(mark.points, "")], chart)
         if found is not None:
             point, reason = found
             parent = ("surface", "marks", number)
             key = (*parent, "points", point) if point is not None else parent
-            raise UserError(f"{_where(path, lines, key, parent)}: surface.marks.{number}: {mark.kind} mark: {reason}")
+            raise UserError(f"{where(path, lines, key, parent)}: surface.marks.{number}: {mark.kind} mark: {reason}")
     seen: set[str] = set()
     for crack in spec.cracks:
         if crack.id in seen:
@@ -77,13 +78,34 @@ def check_cracks(spec: InspectionSpec, chart: Chart, path: Path, lines: dict[tup
         seen.add(crack.id)
 
 
-def load_scene(path: Path) -> tuple[InspectionSpec, Chart]:
-    """Read a scene (an inspection spec YAML) and the chart of its structure; problems are ``UserError``."""
+def check_rig_target(spec: InspectionSpec, chart: Chart, path: Path, lines: dict[tuple[Any, ...], int]) -> None:
+    """Raise a one-line :class:`UserError` when the rig's target is not a point of the structure."""
+    if spec.rig is None:
+        return
+    try:
+        chart_id, c1, c2 = chart.parse(spec.rig.target)
+    except ValueError as err:
+        problem = str(err)
+    else:
+        problem = chart.problem(chart_id, c1, c2)
+    if problem:
+        raise UserError(f"{where(path, lines, ('rig', 'target'), ('rig',))}: rig.target: {problem}")
+
+
+def read_scene(path: Path) -> tuple[InspectionSpec, Chart, dict[tuple[Any, ...], int]]:
+    """Read and check a scene: the spec, the chart of its structure, and each key's line (for later errors)."""
     path = Path(path)
     data, lines = read_yaml(path)
     spec = load_model(path, InspectionSpec, data, lines)
     chart = chart_for(spec.structure)
     check_cracks(spec, chart, path, lines)
+    check_rig_target(spec, chart, path, lines)
+    return spec, chart, lines
+
+
+def load_scene(path: Path) -> tuple[InspectionSpec, Chart]:
+    """Read a scene (an inspection spec YAML) and the chart of its structure; problems are ``UserError``."""
+    spec, chart, _ = read_scene(path)
     return spec, chart
 
 
