@@ -19,8 +19,11 @@ import pytest
 from flightplan.plan import write_plan
 from flightplan.planner import make_plan
 from flightplan.spec import load_inspection_spec
+from pipeline.commands import report_workspace
 from simulator.simulate import simulate
 from tests.fixtures import STRUCTURE, TOWER
+from tests.test_report_workspace import make_workspace
+from webreview.server import ReviewServer, review_server
 
 GPU_REASON = re.compile(r"\b(GPU|CUDA)\b", re.IGNORECASE)
 
@@ -60,3 +63,15 @@ def tiny_job(tmp_path_factory: pytest.TempPathFactory) -> Path:
     job.write_text(f"{STRUCTURE}\ninputs:\n  images: {flight / 'images'}\n  flight_log: {flight / 'flight_log.csv'}\n"
                    "stages:\n  segmentation: {mode: otsu}\n  dense: {enabled: false}\n  sfm: {num_threads: 1}\n")
     return job
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[tuple[Path, ReviewServer]]:
+    """A small reported workspace (five cracks, two images) served by the review server on a free port."""
+    work = make_workspace(tmp_path, images=2)
+    report_workspace(work)
+    server = review_server(work, port=0)
+    server.serve_in_thread()
+    yield work, server
+    server.shutdown()
+    server.server_close()

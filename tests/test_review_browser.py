@@ -14,23 +14,9 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
-from pipeline.commands import report_workspace
 from reports.review import load_review
 from tests.browser import CHROMIUM_ARGS, chromium_path
 from tests.test_report_pdf import pdf_text
-from tests.test_report_workspace import make_workspace
-from webreview.server import ReviewServer, review_server
-
-
-@pytest.fixture
-def served(tmp_path: Path) -> Iterator[tuple[Path, ReviewServer]]:
-    work = make_workspace(tmp_path, images=2)
-    report_workspace(work)
-    server = review_server(work, port=0)
-    server.serve_in_thread()
-    yield work, server
-    server.shutdown()
-    server.server_close()
 
 
 @pytest.fixture

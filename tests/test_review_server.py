@@ -8,8 +8,6 @@ import subprocess
 import sys
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,22 +17,10 @@ from pipeline.commands import report_workspace
 from reports.inputs import read_cracks
 from reports.review import load_review
 from tests.test_report_pdf import pdf_text
-from tests.test_report_workspace import make_workspace
-from webreview.server import ReviewServer, review_server
+from webreview.server import ReviewServer
 
 CONTRACT_KEYS = {"id", "class", "length_mm", "max_width_mm", "mean_width_mm", "width_uncertainty_mm", "confidence",
                  "images", "review"}
-
-
-@pytest.fixture
-def served(tmp_path: Path) -> Iterator[tuple[Path, ReviewServer]]:
-    work = make_workspace(tmp_path, images=2)
-    report_workspace(work)
-    server = review_server(work, port=0)
-    server.serve_in_thread()
-    yield work, server
-    server.shutdown()
-    server.server_close()
 
 
 def call(server: ReviewServer, path: str, body: Any = None, token: str | None = "header",
