@@ -1,0 +1,633 @@
+"""Cost model of the job chain (issue 25, item 7): per-stage cost per image and per megapixel, fitted and
+extrapolated to the planner's 130-m tower.
+
+For each job size (stops x image scale) the packaged ``tower_section`` scene is widened to 205 degrees
+(16 columns x 6 rows of stops, 3 shots each), the flight is planned, simulated once at that scale and cut
+to ``3 x stops`` images, and the job chain runs stage by stage in a fresh process (so the CNN, torch and
+COLMAP start cold in every size, as in a real job). Per stage: wall seconds (the manifest's ``duration_s``,
+the sub-steps from ``stats.json``'s ``timings_s``) and CPU seconds (``resource.getrusage``, self and
+children, around the stage). SfM is forced to the matcher the tower gets (``spatial``: more than
+``exhaustive_max_images`` images with positions, stills), so the small jobs match the way the big one would.
+
+Each cost is then fitted as ``a + sum(b_i x_i)`` (non-negative least squares) over the training sizes, the
+``x_i`` being what the code makes the cost grow with; a per-image (per-pair) term stands next to the per-pixel
+one where a small job's time is mostly per-item overhead:
+
+- frames: raw images x MP (sharpness of every shot of a burst);
+- sfm extract: images, images x MP as SIFT sees it (COLMAP scales to ``max_image_size`` = 2000 px);
+- sfm match: pairs, pairs x (keypoints / 1000)^2 (spatial matching with 20 neighbours: about 10 new pairs per
+  image, linear in N, not all pairs; a pair's descriptor matching is quadratic in the keypoints);
+- sfm map: observations x N^0.3 (incremental mapping grew as N^1.22-1.42 in bench_chunked_sfm;
+  docs/scale-out.md), per band of the chunked tower, plus a serial merge;
+- dense: images, pixel x plane hypotheses of the torch plane sweep (counted by wrapping its ``_plane_count``;
+  the planes grow with the image width up to ``max_planes``);
+- mesh: fused points (carried to the tower as points per point spacing^2 over its surface);
+- segmentation: images, images x MP; projection, report, sfm georegister and the rest of sfm: images.
+
+A further size checks the fit (within 20 % per stage and in total), then the tower is predicted on one
+2-core machine like this one, 8 machines of 16 cores and 8 machines of 16 cores with one GPU each, under
+the assumptions printed with it (``--efficiency``, ``--gpu-speedup``, ``--gpu-sift-speedup``).
+
+usage: python tests/benchmarks/bench_cost_model.py [-w WORK] [--sizes 24@0.3,48@0.5,96@0.3,24@0.5] [--check 72@0.4]
+       [--reuse] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.optimize import nnls
+
+REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:  # run as a script from anywhere: the repository's packages come first
+    sys.path.insert(0, str(REPO))
+
+STAGES = ["frames", "sfm", "dense", "mesh", "segmentation", "projection", "report"]
+SHOTS_PER_STOP = 3
+ROWS_PER_COLUMN = 6
+SCENE_AZIMUTH_DEG = (0.0, 205.0)
+"""16 columns of 6 rows with the tower section's camera: room for the largest default size, 96 stops."""
+SIFT_MAX_IMAGE_SIZE = 2000
+SIFT_MAX_FEATURES = 8192
+MAP_EXTRA_EXPONENT = 0.3
+"""Mapping time ~ observations x N^0.3, i.e. N^1.3 at a fixed keypoint count (bench_chunked_sfm: 1.22-1.42)."""
+MERGE_TO_MAP = 3.1 / 9.8
+"""Chunk merge (re-triangulation + one global BA) against a single run's map time, bench_chunked_sfm at 159
+images (docs/scale-out.md); applied to the single-run map model at the tower's size: the pessimistic end."""
+DENSE_DOWNSCALE = 0.5
+REFINE_PLANES = 9
+MAX_PLANES = 192
+TOWER_SPEC: dict[str, Any] = {
+    # tests/test_planner.py's 130-m cylinder: 40 x 710 stops, 3 shots each = 85,200 images.
+    "structure": {"type": "cylinder", "base_radius_m": 1.75, "height_m": 130.0},
+    "camera": "seed002_apsc_85mm",
+    "mission": {"standoff_m": 2.0, "overlap": 0.5, "vertical_overlap": 0.5, "allow_above_ceiling": True},
+}
+TOWER_CHUNK_HEIGHT_M = 10.0
+TOWER_CHUNK_OVERLAP_M = 0.6
+
+
+@dataclass(frozen=True)
+class Size:
+    """One job size: stops (selected frames) and the simulated image scale."""
+
+    stops: int
+    scale: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.stops}@{self.scale:g}"
+
+    @classmethod
+    def parse(cls, text: str) -> Size:
+        stops, scale = text.split("@")
+        return cls(int(stops), float(scale))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Measuring one size (runs in its own process: --worker)
+# --------------------------------------------------------------------------------------------------------------
+
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def write_scene(path: Path) -> Path:
+    """The packaged tower section with its region widened to ``SCENE_AZIMUTH_DEG`` (same cracks, surface)."""
+    from workflows.demo import packaged_scene
+
+    scene = yaml.safe_load(packaged_scene().read_text())
+    scene["region"]["azimuth_deg"] = list(SCENE_AZIMUTH_DEG)
+    path.write_text(yaml.safe_dump(scene, sort_keys=False))
+    return path
+
+
+def count_planes() -> tuple[list[tuple[int, int]], Callable[[], None]]:
+    """Wrap the plane sweep's plane count: returns the recorded (pixels at the sweep's level, planes) per call
+    and an undo. The dense cost is pixels x hypotheses, and the hypotheses grow with the image width."""
+    from reconstruction.dense import planesweep
+
+    original = planesweep._plane_count
+    recorded: list[tuple[int, int]] = []
+
+    def recording(ref: Any, sources: Any, near: float, far: float, options: Any) -> int:
+        planes = original(ref, sources, near, far, options)
+        height, width = ref.gray.shape
+        recorded.append((int(height * width), int(planes)))
+        return planes
+
+    planesweep._plane_count = recording
+
+    def undo() -> None:
+        planesweep._plane_count = original
+
+    return recorded, undo
+
+
+def sfm_database_figures(database: Path) -> dict[str, float]:
+    """Mean keypoints per image and matched pairs, read from COLMAP's database."""
+    with sqlite3.connect(f"file:{database}?mode=ro", uri=True) as db:
+        keypoints = db.execute("SELECT AVG(rows) FROM keypoints").fetchone()[0] or 0.0
+        pairs = db.execute("SELECT COUNT(*) FROM matches").fetchone()[0]
+        verified = db.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+    return {"keypoints_mean": float(keypoints), "pairs": int(pairs), "verified_pairs": int(verified)}
+
+
+def measure_size(root: Path, size: Size) -> dict[str, Any]:
+    """Plan, simulate and run one job size in ``root``; return its measurements (also ``root/measure.json``)."""
+    from flightplan.plan_stage import plan_inspection
+    from flightplan.spec import load_inspection_spec
+    from pipeline.chain import run_job_file
+    from simulator.simulate import simulate
+    from workflows.demo import simulated_job_document
+
+    root.mkdir(parents=True, exist_ok=True)
+    scene = write_scene(root / "scene.yaml")
+    spec = load_inspection_spec(scene)
+    load_before = os.getloadavg()
+    begin = time.perf_counter()
+    plan, _ = plan_inspection(spec, root / "plan", source=str(scene))
+    if size.stops > plan.derived.stops:
+        raise SystemExit(f"{size.label}: the scene has only {plan.derived.stops} stops")
+    simulate(root / "plan" / "plan.json", scene, root / "data", scale=size.scale, masks=True,
+             max_images=size.stops * SHOTS_PER_STOP)
+    simulate_s = time.perf_counter() - begin
+    document = simulated_job_document(spec, f"cost-{size.stops}-s{size.scale:g}", "data/images", "data/flight_log.csv")
+    # The tower's matcher: spatial (over exhaustive_max_images, positions, stills), also for the small jobs.
+    document["stages"] = {"sfm": {"matching": "spatial"}}
+    job_path = root / "job.yaml"
+    job_path.write_text(yaml.safe_dump(document, sort_keys=False))
+
+    planes, undo = count_planes()
+    cpu_s: dict[str, float] = {}
+    try:
+        for stage in STAGES:
+            before = cpu_seconds()
+            manifest = run_job_file(job_path, root, until=stage)
+            cpu_s[stage] = cpu_seconds() - before
+    finally:
+        undo()
+    wall_s = {stage: float(manifest["stages"][stage].get("duration_s") or 0.0) for stage in STAGES}
+
+    def stats(stage: str) -> dict[str, Any]:
+        path = root / stage / "stats.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    frames, sfm, dense, mesh = stats("frames"), stats("sfm"), stats("dense"), stats("mesh")
+    segmentation, projection = stats("segmentation"), stats("projection")
+    camera = spec.camera
+    width, height = round(camera.width_px * size.scale), round(camera.height_px * size.scale)
+    depth_width, depth_height = dense.get("depth_size_px") or [0, 0]
+    sweep_work = sum(pixels * count for pixels, count in planes)
+    refine_work = REFINE_PLANES * depth_width * depth_height * len(planes)
+    result = {
+        "size": size.label, "stops": size.stops, "scale": size.scale,
+        "raw_images": frames.get("inputs"), "images": frames.get("selected"), "width_px": width,
+        "height_px": height, "megapixels": width * height / 1e6,
+        "sift_megapixels": sift_megapixels(width, height),
+        "registered": sfm.get("registered"), "matching": sfm.get("matching"),
+        "sparse_points": sfm.get("points"), "mean_track_length": sfm.get("mean_track_length"),
+        "observations": (sfm.get("points") or 0) * (sfm.get("mean_track_length") or 0.0),
+        **sfm_database_figures(root / "sfm" / "database.db"),
+        "sfm_timings_s": sfm.get("timings_s", {}),
+        "dense_images": dense.get("images"), "depth_size_px": [depth_width, depth_height],
+        "sweep_calls": len(planes), "planes_mean": float(np.mean([c for _, c in planes])) if planes else 0.0,
+        "sweep_width_px": depth_width / 2, "plane_pixels_g": (sweep_work + refine_work) / 1e9,
+        "fused_points": dense.get("points"), "point_spacing_m": dense.get("point_spacing_m"),
+        "mesh_area_m2": mesh.get("area_m2"), "mesh_triangles": mesh.get("triangles"),
+        "segmented": segmentation.get("images"), "projected": projection.get("images"),
+        "rays": projection.get("rays"), "cracks": projection.get("cracks"),
+        "wall_s": wall_s, "cpu_s": cpu_s, "simulate_s": simulate_s,
+        "load_before": load_before, "load_after": os.getloadavg(),
+    }
+    (root / "measure.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def sift_megapixels(width: int, height: int) -> float:
+    """Megapixels SIFT works at: COLMAP scales an image down to ``max_image_size`` on its longest side."""
+    factor = min(1.0, SIFT_MAX_IMAGE_SIZE / max(width, height))
+    return round(width * factor) * round(height * factor) / 1e6
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The model: components, regressors, fit
+# --------------------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Component:
+    """One fitted cost ``a + sum(b_i x_i)``: its stage, what its time grows with, how it parallelises."""
+
+    name: str
+    stage: str
+    grows_with: list[str]
+    regressors: Callable[[dict[str, Any]], list[float]]
+    time_s: Callable[[dict[str, Any]], float]
+    scaling: str
+    """cluster: fans out over every node's cores (Ray tasks per image); node: the cores of the one node the
+    stage task runs on; serial: one process (no gain from more cores than measured here); bands: SfM map."""
+    gpu: str = ""
+    """'cnn' (torch: depth sweep, segmentation CNN) or 'sift' (pycolmap-cuda extraction and matching)."""
+
+
+def _sfm_part(name: str) -> Callable[[dict[str, Any]], float]:
+    return lambda m: float(m["sfm_timings_s"].get(name, 0.0))
+
+
+def _sfm_rest(m: dict[str, Any]) -> float:
+    parts = sum(float(m["sfm_timings_s"].get(k, 0.0)) for k in ("extract", "match", "map", "georegister"))
+    return max(0.0, m["wall_s"]["sfm"] - parts)
+
+
+def _stage(name: str) -> Callable[[dict[str, Any]], float]:
+    return lambda m: float(m["wall_s"][name])
+
+
+# A per-image (per-pair) term next to the per-pixel (per-keypoint) one where a small job's time is mostly
+# per-item overhead (files, Python, verification): a pixel term alone then carries that overhead to 20 MP.
+COMPONENTS = [
+    Component("frames", "frames", ["raw images x MP"], lambda m: [m["raw_images"] * m["megapixels"]],
+              _stage("frames"), "node"),
+    Component("sfm.extract", "sfm", ["images", "images x SIFT MP"],
+              lambda m: [m["images"], m["images"] * m["sift_megapixels"]], _sfm_part("extract"), "node", "sift"),
+    Component("sfm.match", "sfm", ["pairs", "pairs x (kp/1000)^2"],
+              lambda m: [m["pairs"], m["pairs"] * (m["keypoints_mean"] / 1e3) ** 2], _sfm_part("match"), "node",
+              "sift"),
+    Component("sfm.map", "sfm", ["observations x N^0.3"],
+              lambda m: [m["observations"] * m["registered"] ** MAP_EXTRA_EXPONENT], _sfm_part("map"), "bands"),
+    Component("sfm.georegister", "sfm", ["images"], lambda m: [m["images"]], _sfm_part("georegister"), "serial"),
+    Component("sfm.rest", "sfm", ["images"], lambda m: [m["images"]], _sfm_rest, "serial"),
+    Component("dense", "dense", ["images", "G pixel-planes"], lambda m: [m["images"], m["plane_pixels_g"]],
+              _stage("dense"), "cluster", "cnn"),
+    Component("mesh", "mesh", ["M fused points"], lambda m: [m["fused_points"] / 1e6], _stage("mesh"), "serial"),
+    Component("segmentation", "segmentation", ["images", "images x MP"],
+              lambda m: [m["images"], m["images"] * m["megapixels"]], _stage("segmentation"), "cluster", "cnn"),
+    Component("projection", "projection", ["images"], lambda m: [m["images"]], _stage("projection"), "serial"),
+    Component("report", "report", ["images"], lambda m: [m["images"]], _stage("report"), "serial"),
+]
+
+
+def fit_costs(rows: list[list[float]], times: list[float]) -> tuple[float, list[float]]:
+    """Non-negative least squares ``t = a + sum(b_i x_i)``: no cost starts below zero or falls with size.
+    Columns are scaled to unit norm first so that NNLS treats small and large regressors alike."""
+    design = np.column_stack([np.ones(len(rows)), np.asarray(rows, float)])
+    norms = np.linalg.norm(design, axis=0)
+    norms[norms == 0] = 1.0
+    coefficients, _ = nnls(design / norms, np.asarray(times, float))
+    coefficients = coefficients / norms
+    return float(coefficients[0]), [float(c) for c in coefficients[1:]]
+
+
+def fit_model(train: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per component: intercept a (s), slopes b (s per unit of each regressor), and the fit's worst residual."""
+    fits = {}
+    for comp in COMPONENTS:
+        rows, times = [comp.regressors(m) for m in train], [comp.time_s(m) for m in train]
+        a, b = fit_costs(rows, times)
+        residuals = [t - a - float(np.dot(b, r)) for r, t in zip(rows, times, strict=True)]
+        fits[comp.name] = {"a_s": a, "b_s": b, "max_abs_residual_s": float(np.max(np.abs(residuals)))}
+    return fits
+
+
+def component_time(fit: dict[str, Any], comp: Component, features: dict[str, Any]) -> tuple[float, float]:
+    """The fixed and the growing seconds of ``comp`` for a job described by ``features``."""
+    return fit["a_s"], float(np.dot(fit["b_s"], comp.regressors(features)))
+
+
+def predict_components(fits: dict[str, dict[str, Any]], features: dict[str, Any]) -> dict[str, float]:
+    """Seconds per component on this machine (2 cores) for a job described by ``features``."""
+    return {c.name: sum(component_time(fits[c.name], c, features)) for c in COMPONENTS}
+
+
+def by_stage(per_component: dict[str, float]) -> dict[str, float]:
+    totals = dict.fromkeys(STAGES, 0.0)
+    for comp in COMPONENTS:
+        totals[comp.stage] += per_component[comp.name]
+    return totals
+
+
+def stage_parallelism(measured: list[dict[str, Any]]) -> dict[str, float]:
+    """CPU over wall seconds per stage in the least contended size (the highest ratio, at most the 2 cores)."""
+    return {stage: min(2.0, max(1.0, max(m["cpu_s"][stage] / m["wall_s"][stage] for m in measured
+                                         if m["wall_s"][stage] > 0))) for stage in STAGES}
+
+
+def cpu_equivalent(measured: dict[str, Any], parallelism: dict[str, float]) -> dict[str, Any]:
+    """``measured`` with its wall seconds replaced by CPU seconds / the stage's parallelism: the wall time of an
+    uncontended run. On a shared machine a waiting process gathers wall time but no CPU time, so a fit to
+    these is not thrown by the other users' load; the sfm sub-steps share the stage's CPU by their wall."""
+    wall = {stage: measured["cpu_s"][stage] / parallelism[stage] for stage in STAGES}
+    factor = wall["sfm"] / measured["wall_s"]["sfm"] if measured["wall_s"]["sfm"] > 0 else 1.0
+    sfm_timings = {k: v * factor for k, v in measured["sfm_timings_s"].items()}
+    return {**measured, "wall_s": wall, "sfm_timings_s": sfm_timings}
+
+
+def check_size(fits: dict[str, dict[str, Any]], measured: dict[str, Any]) -> dict[str, Any]:
+    """Predicted vs measured wall seconds per stage and in total for a size the fit did not see."""
+    predicted = by_stage(predict_components(fits, measured))
+    rows = {}
+    for stage in STAGES:
+        got = measured["wall_s"][stage]
+        error = (predicted[stage] - got) / got if got > 0 else 0.0
+        rows[stage] = {"predicted_s": predicted[stage], "measured_s": got, "error": error,
+                       "pass": abs(error) <= 0.20}
+    total_p, total_m = sum(predicted.values()), sum(measured["wall_s"][s] for s in STAGES)
+    rows["total"] = {"predicted_s": total_p, "measured_s": total_m, "error": (total_p - total_m) / total_m,
+                     "pass": abs(total_p - total_m) <= 0.20 * total_m}
+    return rows
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The tower
+# --------------------------------------------------------------------------------------------------------------
+
+def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
+    """The 130-m tower's regressors: the plan's counts and the camera, and ratios measured here carried over."""
+    from flightplan.planner import make_plan
+    from flightplan.spec import InspectionSpec
+    from reconstruction.chunks import plan_chunks
+
+    plan = make_plan(InspectionSpec.model_validate(TOWER_SPEC))
+    camera = InspectionSpec.model_validate(TOWER_SPEC).camera
+    width, height = camera.width_px, camera.height_px
+    largest_mp = max(measured, key=lambda m: m["megapixels"])
+    largest_n = max(measured, key=lambda m: m["images"])
+    sift_mp = sift_megapixels(width, height)
+    # Keypoints grow with the pixels SIFT sees until max_num_features; carried from the largest images here.
+    keypoints = min(SIFT_MAX_FEATURES, largest_mp["keypoints_mean"] / largest_mp["sift_megapixels"] * sift_mp)
+    # Spatial matching: pairs per image settle once the border images are few; the most images measured.
+    pairs_per_image = largest_n["pairs"] / largest_n["images"]
+    observations_per_keypoint = float(np.mean([m["observations"] / (m["registered"] * m["keypoints_mean"])
+                                               for m in measured]))
+    stops = [wp for wp in plan.waypoints if wp.shots > 0]
+    bands = plan_chunks({str(i): wp.z for i, wp in enumerate(stops)}, TOWER_CHUNK_HEIGHT_M, TOWER_CHUNK_OVERLAP_M)
+    band_sizes = [len(band) for band in bands]
+    # Dense: the sweep's planes grow with the sweep level's width (disparity in px), capped at max_planes.
+    depth_w, depth_h = round(width * DENSE_DOWNSCALE), round(height * DENSE_DOWNSCALE)
+    per_width = float(np.mean([m["planes_mean"] / m["sweep_width_px"] for m in measured]))
+    planes = min(MAX_PLANES, per_width * depth_w / 2)
+    plane_pixels = plan.derived.stops * (planes * (depth_w / 2) * (depth_h / 2) + REFINE_PLANES * depth_w * depth_h)
+    # Fused points: density per point spacing squared, measured, over the tower's surface.
+    density = float(np.mean([m["fused_points"] * m["point_spacing_m"] ** 2 / m["mesh_area_m2"] for m in measured]))
+    spacing_m = plan.derived.gsd_mm / 1000.0 / DENSE_DOWNSCALE
+    area_m2 = 2 * math.pi * TOWER_SPEC["structure"]["base_radius_m"] * TOWER_SPEC["structure"]["height_m"]
+    return {
+        "raw_images": plan.derived.images, "images": plan.derived.stops, "registered": plan.derived.stops,
+        "width_px": width, "height_px": height, "megapixels": width * height / 1e6, "sift_megapixels": sift_mp,
+        "keypoints_mean": keypoints, "pairs": pairs_per_image * plan.derived.stops,
+        "pairs_per_image": pairs_per_image,
+        "observations": observations_per_keypoint * keypoints * plan.derived.stops,
+        "observations_per_keypoint": observations_per_keypoint,
+        "bands": band_sizes, "planes": planes, "plane_pixels_g": plane_pixels / 1e9,
+        "fused_points": density * area_m2 / spacing_m**2, "surface_m2": area_m2, "point_spacing_m": spacing_m,
+        # Open3D holds a cloud's points, normals and colours as float64: 72 bytes a point, in one process.
+        "fused_cloud_gib": density * area_m2 / spacing_m**2 * 72 / 2**30,
+        "gsd_mm": plan.derived.gsd_mm, "columns": plan.derived.columns, "rows": plan.derived.rows,
+    }
+
+
+def tower_components(fits: dict[str, dict[str, Any]], tower: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per component on this machine: the fixed part, the growing part, and for the map the bands."""
+    out: dict[str, dict[str, Any]] = {}
+    for comp in COMPONENTS:
+        fit = fits[comp.name]
+        if comp.name == "sfm.map":
+            a, (b,) = fit["a_s"], fit["b_s"]
+            obs_per_image = tower["observations"] / tower["images"]
+            band_s = [a + b * obs_per_image * n * n**MAP_EXTRA_EXPONENT for n in tower["bands"]]
+            single = a + b * tower["observations"] * tower["images"] ** MAP_EXTRA_EXPONENT
+            out[comp.name] = {"fixed_s": 0.0, "growing_s": sum(band_s), "band_s": band_s, "single_run_s": single}
+            out["sfm.merge"] = {"fixed_s": 0.0, "growing_s": MERGE_TO_MAP * single}
+            continue
+        fixed, growing = component_time(fit, comp, tower)
+        out[comp.name] = {"fixed_s": fixed, "growing_s": growing}
+    return out
+
+
+def scenarios(parts: dict[str, dict[str, Any]], efficiency: float, gpu_speedup: float,
+              sift_speedup: float, machines: int = 8, cores: int = 16) -> dict[str, dict[str, float]]:
+    """Wall seconds per stage on 1 x 2 cores (as measured), ``machines`` x ``cores`` and the same with one GPU
+    each. Only the growing part of a cost is divided; its fixed part runs once, as measured."""
+    node = cores / 2 * efficiency
+    cluster = machines * node
+    band_slots = machines * cores // 2  # a band maps with 2 COLMAP threads, as measured here
+    result: dict[str, dict[str, float]] = {"1 x 2 cores": {}, f"{machines} x {cores} cores": {},
+                                           f"{machines} x {cores} cores + 1 GPU each": {}}
+    stage_of = {c.name: c for c in COMPONENTS}
+    for name, part in parts.items():
+        comp = stage_of.get(name)
+        stage = comp.stage if comp else "sfm"
+        single = part["fixed_s"] + part["growing_s"]
+        if name == "sfm.map":
+            rounds = math.ceil(len(part["band_s"]) / band_slots)
+            multi = rounds * max(part["band_s"])
+        elif comp is None or comp.scaling == "serial":
+            multi = single
+        else:
+            multi = part["fixed_s"] + part["growing_s"] / (cluster if comp.scaling == "cluster" else node)
+        gpu = multi
+        if comp is not None and comp.gpu == "cnn":  # one GPU per machine, tasks fanned out over the machines
+            gpu = part["fixed_s"] + part["growing_s"] / (machines * gpu_speedup)
+        elif comp is not None and comp.gpu == "sift":  # in the sfm stage task: one node, one GPU
+            gpu = part["fixed_s"] + part["growing_s"] / sift_speedup
+        for key, value in zip(result, (single, multi, gpu), strict=True):
+            result[key][stage] = result[key].get(stage, 0.0) + value
+    return result
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Output
+# --------------------------------------------------------------------------------------------------------------
+
+def hours(seconds: float) -> str:
+    if seconds >= 86400 * 2:
+        return f"{seconds / 86400:.1f} d"
+    if seconds >= 3600:
+        return f"{seconds / 3600:.1f} h"
+    if seconds >= 60:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds:.1f} s"
+
+
+def print_report(report: dict[str, Any]) -> None:
+    measured = report["measured"]
+    print("\n## Measured (wall s / CPU s per stage; per image and per MP: wall)")
+    print("| size | images (raw) | px | " + " | ".join(STAGES) + " | total | load before / after |")
+    print("|---|---|---|" + "---|" * (len(STAGES) + 2))
+    for m in measured:
+        cells = [f"{m['wall_s'][s]:.1f} / {m['cpu_s'][s]:.1f}" for s in STAGES]
+        total = sum(m["wall_s"].values())
+        print(f"| {m['size']}{' (check)' if m.get('check') else ''} | {m['images']} ({m['raw_images']}) | "
+              f"{m['width_px']}x{m['height_px']} | " + " | ".join(cells) + f" | {total:.1f} | "
+              f"{m['load_before'][0]:.2f} / {m['load_after'][0]:.2f} |")
+    for m in measured:
+        per_image = ", ".join(f"{s} {m['wall_s'][s] / m['images']:.2f}" for s in STAGES)
+        per_mp = ", ".join(f"{s} {m['wall_s'][s] / (m['images'] * m['megapixels']):.2f}" for s in STAGES)
+        cpu_per_image = ", ".join(f"{s} {m['cpu_s'][s] / m['images']:.2f}" for s in STAGES)
+        print(f"{m['size']}: wall s/image: {per_image}\n  wall s/(image MP): {per_mp}\n  CPU s/image: {cpu_per_image}")
+    for target, analysis in report["analyses"].items():
+        print(f"\n# Model on {TARGET_TITLES[target]}")
+        print_analysis(report, analysis)
+    print("\nAssumptions:")
+    for line in report["assumptions"]:
+        print(f"- {line}")
+
+
+TARGET_TITLES = {"wall": "wall seconds as measured",
+                 "cpu": "CPU seconds / the stage's parallelism (uncontended wall; robust to other users' load)"}
+
+
+def print_analysis(report: dict[str, Any], analysis: dict[str, Any]) -> None:
+    print("\n## Fit: t = a + b x (training sizes " + ", ".join(report["train_sizes"]) + ")")
+    print("| component | a (s) | b (s per unit of x) | worst residual (s) |")
+    print("|---|---|---|---|")
+    for comp in COMPONENTS:
+        fit = analysis["fits"][comp.name]
+        slopes = " + ".join(f"{b:.4g} x {x}" for b, x in zip(fit["b_s"], comp.grows_with, strict=True))
+        print(f"| {comp.name} | {fit['a_s']:.2f} | {slopes} | {fit['max_abs_residual_s']:.2f} |")
+    if analysis.get("check"):
+        print(f"\n## Check against {report['check_size']} (not fitted); pass: within 20 %")
+        print("| stage | predicted s | measured s | error | pass |")
+        print("|---|---|---|---|---|")
+        for stage, row in analysis["check"].items():
+            print(f"| {stage} | {row['predicted_s']:.1f} | {row['measured_s']:.1f} | {row['error']:+.0%} | "
+                  f"{'yes' if row['pass'] else 'NO'} |")
+    tower = analysis["tower"]
+    print(f"\n## The 130-m tower: {tower['raw_images']:,} images of {tower['megapixels']:.1f} MP "
+          f"({tower['images']:,} selected frames into SfM; {len(tower['bands'])} SfM bands of "
+          f"{min(tower['bands'])}-{max(tower['bands'])} images)")
+    print(f"(fused cloud {tower['fused_points']:.3g} points at {tower['point_spacing_m'] * 1e3:.2f} mm: "
+          f"{tower['fused_cloud_gib']:,.0f} GiB in the one dense/mesh process; keypoints "
+          f"{tower['keypoints_mean']:,.0f} per image, {tower['pairs_per_image']:.1f} pairs per image, "
+          f"{tower['planes']:.0f} sweep planes)")
+    names = list(analysis["predictions"])
+    print("| stage | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for stage in STAGES:
+        print(f"| {stage} | " + " | ".join(hours(analysis["predictions"][n][stage]) for n in names) + " |")
+    print("| **total** | " + " | ".join(f"**{hours(sum(analysis['predictions'][n].values()))}**" for n in names) + " |")
+    print("| dominant | " + " | ".join(analysis["dominant"][n] for n in names) + " |")
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_size(work: Path, size: Size, reuse: bool) -> dict[str, Any]:
+    """Measure ``size`` in a fresh process (cold caches, its own memory); ``reuse``: take an earlier result."""
+    root = work / size.label.replace("@", "_s")
+    done = root / "measure.json"
+    if reuse and done.exists():
+        return json.loads(done.read_text())
+    if root.exists():
+        import shutil
+
+        shutil.rmtree(root)
+    print(f"cost model: measuring {size.label} in {root} (load {os.getloadavg()[0]:.2f})", flush=True)
+    subprocess.run([sys.executable, __file__, "--worker", str(root), "--size", size.label], check=True)
+    return json.loads(done.read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-w", "--work", type=Path, default=Path("/tmp/towerscan-cost-model"))
+    parser.add_argument("--sizes", default="24@0.3,48@0.5,96@0.3,24@0.5", help="training sizes, STOPS@SCALE,...")
+    parser.add_argument("--check", default="72@0.4", help="the size that checks the fit ('' for none)")
+    parser.add_argument("--reuse", action="store_true", help="reuse sizes measured before in WORK")
+    parser.add_argument("--efficiency", type=float, default=0.7,
+                        help="parallel efficiency of image-parallel work beyond the 2 cores measured")
+    parser.add_argument("--gpu-speedup", type=float, default=30.0,
+                        help="assumed: one GPU against this 2-core CPU on the torch sweep and the CNN")
+    parser.add_argument("--gpu-sift-speedup", type=float, default=10.0,
+                        help="assumed: pycolmap-cuda12 SIFT extraction and matching against this 2-core CPU")
+    parser.add_argument("--json", type=Path, help="write everything here")
+    parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--size", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        import logging
+
+        logging.basicConfig(level=logging.WARNING)
+        measure_size(args.worker, Size.parse(args.size))
+        return 0
+
+    begin = time.perf_counter()
+    load_start = os.getloadavg()
+    train_sizes = [Size.parse(s) for s in args.sizes.split(",") if s]
+    check = Size.parse(args.check) if args.check else None
+    train = [run_size(args.work, s, args.reuse) for s in train_sizes]
+    checked = run_size(args.work, check, args.reuse) if check else None
+    parallelism = stage_parallelism(train + ([checked] if checked else []))
+    targets = {"wall": (train, checked),
+               "cpu": ([cpu_equivalent(m, parallelism) for m in train],
+                       cpu_equivalent(checked, parallelism) if checked else None)}
+    analyses = {}
+    for target, (fit_on, check_on) in targets.items():
+        fits = fit_model(fit_on)
+        tower = tower_features(fit_on)
+        parts = tower_components(fits, tower)
+        predictions = scenarios(parts, args.efficiency, args.gpu_speedup, args.gpu_sift_speedup)
+        analyses[target] = {
+            "fits": fits, "check": check_size(fits, check_on) if check_on else None, "tower": tower,
+            "tower_components_s": parts, "predictions": predictions,
+            "dominant": {name: max(stages, key=stages.get) for name, stages in predictions.items()}}
+    report: dict[str, Any] = {
+        "date": date.today().isoformat(), "commit": git_commit(),
+        "machine": f"{platform.node()}: {os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+        "train_sizes": [s.label for s in train_sizes], "check_size": check.label if check else None,
+        "measured": train + ([{**checked, "check": True}] if checked else []),
+        "fit_meaning": {c.name: c.grows_with for c in COMPONENTS},
+        "stage_parallelism": parallelism, "analyses": analyses,
+        "assumptions": [
+            f"parallel efficiency {args.efficiency:.0%} for image-parallel work beyond the 2 cores measured: "
+            "dense and segmentation fan out over all nodes (Ray tasks per image), frames and SfM extraction and "
+            "matching use the cores of the one node their stage task runs on (docs/scale-out.md)",
+            "SfM map: bands of 10 m sharing 0.6 m (plan_chunks), each on 2 COLMAP threads as measured here, all "
+            "at once when the cluster has a 2-core slot per band (memory ~5-9 GiB per band allowing); no gain "
+            "from more threads per band; the merge is serial, at "
+            f"{MERGE_TO_MAP:.2f} x the single-run map model (bench_chunked_sfm's ratio at 159 images)",
+            f"mapping grows as observations x N^{MAP_EXTRA_EXPONENT} (N^1.3 per bench_chunked_sfm, 1.22-1.42)",
+            "mesh, projection, report, georegistration: one process, no faster on more cores",
+            f"GPU: not measured in this session; assumed {args.gpu_speedup:g}x this 2-core CPU for the torch "
+            f"sweep and the CNN (1 GPU per machine, tasks over 8 machines) and {args.gpu_sift_speedup:g}x for "
+            "pycolmap-cuda12 SIFT and matching (one node's GPU: the sfm stage task); FINDINGS.md has no GPU figure",
+            "keypoints per image carried from the largest images here to the 2000-px SIFT size (capped at 8192); "
+            "fused-point density per spacing^2 and pairs per image as measured",
+            "the tower is hundreds to thousands of times the images measured, at many times their pixels: "
+            "its figures are orders of magnitude, not a schedule",
+        ],
+        "load": {"start": load_start, "end": os.getloadavg()},
+        "run_s": time.perf_counter() - begin,
+    }
+    print_report(report)
+    print(f"\ncost model: {hours(report['run_s'])} on {report['machine']}; load 1-min average "
+          f"{load_start[0]:.2f} at the start, {report['load']['end'][0]:.2f} at the end; commit {report['commit']}")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
