@@ -20,7 +20,8 @@ Before ids are given, the new cracks are matched to the earlier documents' crack
 tolerance of the other's is taken both ways. A pair whose smaller share reaches the minimum overlap is a
 match; matches are taken greedily, the best first, one to one. First against the ``cracks.json`` the run
 replaces (``review.yaml`` names its ids), then, for the cracks left, against a previous inspection's. A
-matched crack keeps the earlier id, old-style ids (``C001``) included, and records ``id_match``.
+matched crack keeps the earlier id, old-style ids (``C001``) included, and records ``id_match`` (not when a rerun
+found it unchanged).
 """
 
 from __future__ import annotations
@@ -154,10 +155,12 @@ def assign_ids(cracks: list[dict[str, Any]], earlier: list[EarlierCracks], toler
                                           tolerance_m, min_overlap).items():
             held[i] = str(match["id"])
             length_change_mm = float(cracks[i]["length_mm"]) - float(match["length_mm"])
-            cracks[i]["id_match"] = {
-                "source": document.source, "overlap": round(overlap, 3),
-                "length_change_mm": round(length_change_mm, 1),
-                "geometry_changed": bool(overlap < UNCHANGED_OVERLAP or abs(length_change_mm) > tolerance_mm)}
+            changed = bool(overlap < UNCHANGED_OVERLAP or abs(length_change_mm) > tolerance_mm)
+            # A rerun that finds a crack unchanged writes what a first run writes (a resumed run's cracks.json is
+            # the uninterrupted run's, byte for byte); a changed crack, or one kept from an inspection, says so.
+            if changed or document.source != RERUN:
+                cracks[i]["id_match"] = {"source": document.source, "overlap": round(overlap, 3),
+                                         "length_change_mm": round(length_change_mm, 1), "geometry_changed": changed}
         named_before |= {str(crack["id"]) for crack in document.cracks}
     next_ordinal = _highest_ordinals(earlier_ids | set(held.values()))
     new = sorted((i for i in range(len(cracks)) if i not in held), key=lambda i: _geometry_key(cracks[i]))

@@ -93,8 +93,7 @@ def test_a_rerun_keeps_the_ids():
     first = _rerun(_scene(), [])
     second = _rerun(_scene(), first)
     assert [r["id"] for r in second] == [r["id"] for r in first]
-    assert all(r["id_match"] == {"source": RERUN, "overlap": 1.0, "length_change_mm": 0.0, "geometry_changed": False}
-               for r in second)
+    assert second == first  # unchanged cracks: the rerun writes what the first run wrote, no id_match
 
 
 def test_a_missing_crack_keeps_the_others_ids_and_its_id_is_not_reused():
@@ -113,7 +112,7 @@ def test_a_crack_moved_within_the_tolerance_keeps_its_id_one_moved_far_does_not(
     moved = [_record(_on_cylinder(180.0, 12.103, 12.503, radius=2.005)), _record(_on_cylinder(175.0, 12.05, 12.60)),
              _record(_on_cylinder(6.3, 12.20, 12.80)), _record(_on_cylinder(44.0, 3.30, 3.40))]
     second = _rerun(moved, first)
-    assert second[0]["id"] == first[0]["id"] and second[0]["id_match"]["geometry_changed"] is False
+    assert second[0]["id"] == first[0]["id"] and "id_match" not in second[0]  # kept, unchanged
     assert second[2]["id"] == "C-N-012-02" and "id_match" not in second[2]
     # Grown by 10 cm at its top: still the crack, kept, but its geometry changed (a review of it is flagged).
     grown = _rerun([_record(_on_cylinder(180.0, 12.10, 12.60))], first)
@@ -133,7 +132,7 @@ def test_a_previous_inspections_id_is_kept_the_replaced_files_first():
     records = copy.deepcopy(scene)
     assign_ids(records, [EarlierCracks(RERUN, replaced), EarlierCracks(PREVIOUS_INSPECTION, inspection)],
                TOLERANCE_MM, MIN_OVERLAP)
-    assert records[0]["id"] == "C-S-012-07" and records[0]["id_match"]["source"] == RERUN
+    assert records[0]["id"] == "C-S-012-07" and "id_match" not in records[0]  # kept from the rerun, unchanged
     # The inspection's C002 is the replaced file's name of another crack: not handed on.
     assert records[1]["id"] == "C-E-008-01" and "id_match" not in records[1]
     assert records[2]["id"] == "C-E-015-01"

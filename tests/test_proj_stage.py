@@ -187,7 +187,7 @@ def test_a_rerun_keeps_the_ids_a_crack_not_found_again_leaves_its_id_unused(miss
     second = json.loads(written[0].read_text())["cracks"]
     assert_conforms(written[0])
     assert [c["id"] for c in second] == [c["id"] for c in first[1:]]
-    assert all(c["id_match"]["source"] == "rerun" and not c["id_match"]["geometry_changed"] for c in second)
+    assert not any("id_match" in c for c in second)  # kept from the rerun, and unchanged
     again = project_cracks(data / "truth", data / "truth" / "structure.ply", features, tmp_path / "third",
                            previous_path=written[0])
     assert json.loads(written[0].read_text())["retired_ids"] == [first[0]["id"]]
