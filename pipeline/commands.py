@@ -15,8 +15,8 @@ from pipeline.chain import STAGES, report_job, report_views
 from pipeline.job import JobSpec, load_job
 from pipeline.runner import run_job, stage_options
 from projection.edits import apply_review_edits
-from reports.inputs import ReportInputs, load_inputs
-from reports.stage import ReportOptions, report
+from reports.inputs import ReportInputs
+from reports.stage import ReportOptions, report, report_inputs
 
 RECONSTRUCTION_STAGES = (StageName.FRAMES, StageName.SFM, StageName.DENSE, StageName.MESH)
 
@@ -76,6 +76,4 @@ def review_inputs(workspace_dir: Path) -> ReportInputs:
     """What the report of a workspace would read now, the review's edits applied (the review page's data)."""
     workspace = Workspace(Path(workspace_dir))
     job, options = _report_job_and_options(workspace, None, None)
-    plan = options.plan if options.plan is None or options.plan.is_absolute() else workspace.root / options.plan
-    return load_inputs(workspace.root, job=report_job(job) if job is not None else None, plan_path=plan,
-                       edit_cracks=apply_review_edits)
+    return report_inputs(workspace.root, report_job(job) if job is not None else None, options, apply_review_edits)

@@ -22,6 +22,7 @@ from reportlab.graphics.shapes import Drawing, Line, PolyLine, Rect, String
 from reportlab.lib import colors
 
 from core.images import open_image
+from geometry.polylines import arc_length
 from reports.inputs import ReportInputs
 from reports.rating import WidthClass
 
@@ -107,15 +108,20 @@ def _nice_step(span: float) -> float:
     return float(min((m * magnitude for m in (1, 2, 2.5, 5, 10) if m * magnitude >= raw), default=raw))
 
 
+def position_along_mm(crack: dict[str, Any]) -> np.ndarray:
+    """Position (mm) of each polyline point along the crack's main path, scaled so that it ends at the reported
+    ``length_mm`` (which counts the branches too): the abscissa of the width plot."""
+    arc = arc_length(crack["polyline_m"])
+    return arc / arc[-1] * float(crack["length_mm"]) if arc[-1] > 0 else arc
+
+
 def width_plot(crack: dict[str, Any], classes: list[WidthClass], font: str, gsd_mm: float | None,
                size: tuple[float, float] = (250.0, 120.0)) -> Drawing:
     """Width (mm) against position along the crack (mm) as a vector drawing, class bounds dashed."""
     w_total, h_total = size
     left, bottom, right, top = 34.0, 22.0, 8.0, 13.0
     pw, ph = w_total - left - right, h_total - bottom - top
-    points = np.asarray(crack["polyline_m"], dtype=float)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    along = arc / arc[-1] * float(crack["length_mm"]) if arc[-1] > 0 else arc
+    along = position_along_mm(crack)
     widths = np.asarray(crack["widths_mm"], dtype=float)
     x_max = max(float(along[-1]), 1e-6)
     bounds = [c.lower_mm for c in classes[1:]]

@@ -29,6 +29,7 @@ from core.workspace import StageName, Workspace
 from flightplan.plan import Plan, read_plan
 from geometry.specs import BoxSpec, StructureSpec
 from geometry.structures import RoundSpec
+from reports.rating import WidthClass, unrated_classes, width_classes
 from reports.review import Review, load_review
 from reports.spec import ReportJob, ReportSpec
 
@@ -142,6 +143,11 @@ class ReportInputs:
         """False when the sfm stage says its georegistration is not metric (unknown: as metric)."""
         geo = (self.sfm_stats or {}).get("georegistration") or {}
         return bool(geo.get("metric", True))
+
+    @property
+    def rating_classes(self) -> list[WidthClass]:
+        """The job's width classes; the one unrated class where the model is not metric."""
+        return width_classes(self.report_spec.width_classes_mm) if self.metric else unrated_classes()
 
     @property
     def origin(self) -> dict[str, float] | None:

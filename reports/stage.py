@@ -25,7 +25,7 @@ from reports.glb import glb_bytes
 from reports.inputs import CrackEditor, ReportInputs, default_plan, load_inputs
 from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
-from reports.rating import severity_key, unrated_classes, width_classes
+from reports.rating import severity_key
 from reports.spec import ReportJob
 from reports.texture import View, texture_mesh
 from reports.views3d import views_figure
@@ -95,7 +95,7 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions,
     """
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    classes = width_classes(inputs.report_spec.width_classes_mm) if inputs.metric else unrated_classes()
+    classes = inputs.rating_classes
     gsd = inputs.gsd_mm
     cracks = sorted(inputs.cracks, key=lambda c: severity_key(c, classes, gsd))
     frame = surface_map(inputs.structure, inputs.plan, inputs.all_cracks)
@@ -151,6 +151,13 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions,
     return written
 
 
+def report_inputs(workspace_dir: Path, job: ReportJob | None, options: ReportOptions,
+                  edit_cracks: CrackEditor | None = None) -> ReportInputs:
+    """What the report of a workspace reads, as :func:`report` loads it (the review page reads the same)."""
+    root = Path(workspace_dir)
+    return load_inputs(root, job=job, plan_path=_resolve(options.plan, root), edit_cracks=edit_cracks)
+
+
 def report(workspace_dir: Path, job: ReportJob | None, options: ReportOptions, out_dir: Path | None = None,
            atomic: bool = True, views: dict[str, View] | None = None,
            edit_cracks: CrackEditor | None = None) -> list[Path]:
@@ -162,8 +169,7 @@ def report(workspace_dir: Path, job: ReportJob | None, options: ReportOptions, o
     """
     workspace = Workspace(Path(workspace_dir))
     out_dir = Path(out_dir) if out_dir is not None else workspace.stage_dir(StageName.REPORT)
-    inputs = load_inputs(workspace.root, job=job, plan_path=_resolve(options.plan, workspace.root),
-                         edit_cracks=edit_cracks)
+    inputs = report_inputs(workspace.root, job, options, edit_cracks)
     if not atomic:
         return write_report(inputs, out_dir, options, views)
     with atomic_dir(out_dir) as tmp:

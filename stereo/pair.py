@@ -38,6 +38,7 @@ from scipy.spatial import cKDTree
 from core.atomic import write_json_atomic
 from core.errors import UserError
 from core.models import Strict
+from geometry.polylines import arc_length
 from segmentation.io import read_gray
 from segmentation.model import fuse_for_inference, load_checkpoint, resolve_device
 from segmentation.segment import SegmentConfig, segment_image
@@ -341,7 +342,7 @@ def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig
     path_px = smooth_path(segment.pixels[:, ::-1] + 0.5, options.smooth_window)  # (row, col) → COLMAP (x, y)
     ideal = ideal_pixels(path_px + COLMAP_TO_OPENCV_PX, rig.left)
     points = central_projection(ideal, rig.left, local_planes(surface, ideal, rig, options))
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    arc = arc_length(points)
     gsd = points[:, 2] / float(rig.left.matrix[0, 0]) * 1000.0
     if not pairs:
         return MeasuredPath(points, np.zeros(len(points)), path_px, gsd, False)

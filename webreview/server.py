@@ -34,7 +34,7 @@ from typing import Any
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from core.errors import UserError
-from webreview.session import BadRequest, NotFound, ReviewSession
+from webreview.session import BadRequest, NotFound, ReviewSession, file_inside
 
 log = logging.getLogger("towerscan.review")
 
@@ -51,12 +51,6 @@ MAX_BODY_BYTES = 1 << 20
 def three_installed() -> bool:
     """Whether three.js is where the page loads it from."""
     return (THREE_DIR / "build" / "three.module.js").is_file()
-
-
-def _inside(root: Path, relative: str) -> Path | None:
-    """``root / relative`` if that is a file inside ``root`` (no ``..`` escapes), else None."""
-    path = (root / relative).resolve()
-    return path if path.is_relative_to(root.resolve()) and path.is_file() else None
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -142,11 +136,11 @@ class _Handler(BaseHTTPRequestHandler):
         if path in ("/", "/index.html"):
             cookie = f"{TOKEN_COOKIE}={self.server.token}; Path=/; HttpOnly; SameSite=Strict"
             self._file(STATIC_DIR / "index.html", {"Set-Cookie": cookie})
-        elif path.startswith("/static/") and (found := _inside(STATIC_DIR, path.removeprefix("/static/"))):
+        elif path.startswith("/static/") and (found := file_inside(STATIC_DIR, path.removeprefix("/static/"))):
             self._file(found)
         elif path.startswith("/vendor/three/"):
             relative = path.removeprefix("/vendor/three/")
-            found = _inside(THREE_DIR, relative) if relative.startswith(THREE_SERVED) else None
+            found = file_inside(THREE_DIR, relative) if relative.startswith(THREE_SERVED) else None
             if found is None:
                 raise NotFound(f"{path}: not in three.js" if three_installed() else
                                "three.js is not installed: run scripts/setup.sh")

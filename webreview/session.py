@@ -20,9 +20,9 @@ from core.errors import UserError
 from core.workspace import StageName, Workspace
 from pipeline.commands import report_workspace, review_inputs
 from projection.edits import apply_review_edits
-from reports.details import crop
+from reports.details import crop, position_along_mm
 from reports.inputs import ReportInputs, read_cracks
-from reports.rating import WidthClass, crack_class, unrated_classes, width_classes
+from reports.rating import WidthClass, crack_class
 from reports.review import DECISIONS, ReviewSpec, dump_review, with_decision, with_edit
 
 SUMMARY_KEYS = ("length_mm", "max_width_mm", "mean_width_mm", "width_uncertainty_mm", "confidence", "images",
@@ -36,18 +36,6 @@ class BadRequest(ValueError):
 
 class NotFound(LookupError):
     """A crack id, image or file the workspace does not have (HTTP 404)."""
-
-
-def _classes(inputs: ReportInputs) -> list[WidthClass]:
-    return width_classes(inputs.report_spec.width_classes_mm) if inputs.metric else unrated_classes()
-
-
-def _profile(crack: dict[str, Any]) -> dict[str, list[float]]:
-    """Width along the main path: arc length (mm, scaled to the reported length) and width (mm)."""
-    points = np.asarray(crack["polyline_m"], dtype=float)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    scale = crack["length_mm"] / (arc[-1] * 1000.0) if arc[-1] > 0 and not crack.get("branches") else 1.0
-    return {"s_mm": np.round(arc * 1000.0 * scale, 2).tolist(), "width_mm": list(crack["widths_mm"])}
 
 
 class ReviewSession:
@@ -84,7 +72,7 @@ class ReviewSession:
     def cracks(self) -> dict[str, Any]:
         """``GET /api/cracks``: every crack (rejected ones too, with their decision), and the width classes."""
         inputs = self.inputs()
-        classes = _classes(inputs)
+        classes = inputs.rating_classes
         return {"workspace": str(self.workspace.root), "metric": inputs.metric, "gsd_mm": inputs.gsd_mm,
                 "classes": [{"number": c.number, "label": c.label, "name": c.name, "colour": c.colour}
                             for c in classes],
@@ -102,7 +90,8 @@ class ReviewSession:
         inputs = self.inputs()
         crack = self._crack(inputs, crack_id)
         images = list(crack.get("images", []))
-        return {**self._summary(inputs, _classes(inputs), crack), "profile": _profile(crack),
+        profile = {"s_mm": np.round(position_along_mm(crack), 2).tolist(), "width_mm": list(crack["widths_mm"])}
+        return {**self._summary(inputs, inputs.rating_classes, crack), "profile": profile,
                 "crops": [{"image": image, "url": f"/api/cracks/{crack_id}/crops/{number}.jpg",
                            "available": inputs.image_path(image) is not None}
                           for number, image in enumerate(images)]}
@@ -138,7 +127,7 @@ class ReviewSession:
         with self.lock:
             inputs = self.inputs()
             self._crack(inputs, crack_id)
-            classes = _classes(inputs)
+            classes = inputs.rating_classes
             number = fields.get("class")
             numbers = [c.number for c in classes]
             if number is not None and (isinstance(number, bool) or number not in numbers):
@@ -196,11 +185,16 @@ class ReviewSession:
 
     def report_file(self, name: str) -> Path:
         """A file of ``WORK/report/`` by name (the PDF, the GLB, the exports)."""
-        folder = self.workspace.stage_dir(StageName.REPORT)
-        path = (folder / name).resolve()
-        if not path.is_relative_to(folder.resolve()) or not path.is_file():
+        path = file_inside(self.workspace.stage_dir(StageName.REPORT), name)
+        if path is None:
             raise NotFound(f"report/{name}: not found; make the report first")
         return path
+
+
+def file_inside(root: Path, relative: str) -> Path | None:
+    """``root / relative`` if that is a file inside ``root`` (no ``..`` or link escapes), else None."""
+    path = (root / relative).resolve()
+    return path if path.is_relative_to(root.resolve()) and path.is_file() else None
 
 
 def _object(body: Any, required: tuple[str, ...] = (), optional: tuple[str, ...] = ()) -> dict[str, Any]:
