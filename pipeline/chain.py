@@ -61,10 +61,13 @@ def _projection(ctx: StageContext) -> list[Path]:
     """The cracks.json being replaced is still in place (the stage writes into a temporary folder): its cracks,
     and the previous inspection's, lend their ids to the cracks found again."""
     sfm = ctx.workspace.stage(StageName.SFM)
+    frames_dir = ctx.upstream(StageName.FRAMES)
+    times = {frame.name: frame.time for frame in read_selected(frames_dir / SELECTED_CSV)}
     return project_cracks(sfm.root / SFM_MODEL, mesh_file(ctx.upstream(StageName.MESH)),
                           ctx.upstream(StageName.SEGMENTATION), ctx.out_dir, ctx.job.structure, ctx.options,
                           sfm.read_stats().get("origin"), ctx.workspace.partial_dir(StageName.PROJECTION),
-                          previous_path=ctx.workspace.cracks_json, previous_inspection_path=ctx.job.report.previous)
+                          previous_path=ctx.workspace.cracks_json, previous_inspection_path=ctx.job.report.previous,
+                          image_dir=frames_dir / FRAME_IMAGES, capture_times=times)
 
 
 def _projection_reads(job: JobSpec, workspace: Workspace, options: ProjectionOptions) -> list[Path]:
@@ -101,7 +104,8 @@ STAGES: dict[str, Stage] = {stage.name: stage for stage in (
     Stage(StageName.SEGMENTATION, SegmentationOptions, _segmentation, reads_inputs=False,
           needs=(StageName.FRAMES,)),
     Stage(StageName.PROJECTION, ProjectionOptions, _projection, reads_inputs=False,
-          needs=(StageName.SFM, StageName.MESH, StageName.SEGMENTATION), reads_files=_projection_reads),
+          needs=(StageName.FRAMES, StageName.SFM, StageName.MESH, StageName.SEGMENTATION),
+          reads_files=_projection_reads),
     # Besides the stage folders the report reads the job's name and report section, review.yaml, the plan and the
     # previous inspection: a change of any of them reruns the report alone.
     Stage(StageName.REPORT, ReportOptions, _report, reads_inputs=False, needs=(StageName.PROJECTION,),

@@ -1,23 +1,33 @@
-"""Descriptor matching, RANSAC homography and the overlap polygon of a neighbouring image (issue 7, seed 002).
+"""Descriptor matching and the RANSAC homography of a neighbouring image (issue 7, seed 002).
 
 Seed 002 finds the overlap of adjacent images from SURF matches: ratio-test nearest
-neighbours, a RANSAC homography that removes the mismatches, and the neighbour's frame
-warped by it. Here the homography comes from OpenCV's USAC (MAGSAC++ by default).
+neighbours, and a RANSAC homography that removes the mismatches. Here the homography comes
+from OpenCV's USAC (MAGSAC++ by default); :mod:`projection.linking` carries the neighbour's
+crack pixels into this image with it.
 
 Conventions: pixel coordinates in the COLMAP convention (ARCHITECTURE.md), an image of
 W x H pixels covers [0, W] x [0, H]. The homography maps the *neighbour's* pixels into
-*this* image, so the overlap polygon lies in this image, where its crack pixels are
-tested (incremental projection skips the ones already projected from the neighbour).
+*this* image.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import pickle
+import struct
+import subprocess
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
 
-from projection.surf import Features
+from projection.surf import Features, SurfParams, detect_and_describe
+
+log = logging.getLogger(__name__)
 
 MIN_INLIERS = 8
 """Fewer RANSAC inliers than this and the homography is not trusted (4 define one exactly)."""
@@ -45,20 +55,6 @@ class HomographyFit:
         return self.count / max(len(self.inliers), 1)
 
 
-@dataclass(frozen=True)
-class OverlapEstimate:
-    """The overlap of a neighbour's frame with this image, as a homography sees it."""
-
-    matches: np.ndarray
-    """(m, 2) int: index into this image's features, index into the neighbour's."""
-    fit: HomographyFit | None
-    """None when there were too few matches or inliers."""
-    polygon: np.ndarray
-    """(k, 2) the neighbour's frame warped into this image and clipped to it; (0, 2) without a fit."""
-    coverage: float
-    """Area of the inliers' convex hull over the polygon's area: how much of the overlap the fit rests on."""
-
-
 def ratio_matches(descriptors_a: np.ndarray, descriptors_b: np.ndarray, ratio: float = 0.8,
                   mutual: bool = False) -> np.ndarray:
     """Nearest-neighbour matches (m, 2) [index in a, index in b] passing Lowe's ratio test on L2 distances.
@@ -70,12 +66,20 @@ def ratio_matches(descriptors_a: np.ndarray, descriptors_b: np.ndarray, ratio: f
     b = np.ascontiguousarray(descriptors_b, dtype=np.float32)
     if len(a) == 0 or len(b) < 2:
         return np.zeros((0, 2), np.int64)
-    matcher = cv2.BFMatcher(cv2.NORM_L2)
-    pairs = np.array([(m.queryIdx, m.trainIdx, m.distance, n.distance) for m, n in matcher.knnMatch(a, b, k=2)])
-    pairs = pairs[pairs[:, 2] < ratio * pairs[:, 3]]
-    matches = pairs[:, :2].astype(np.int64)
+    # Squared L2 distances by one matrix product (|a|^2 + |b|^2 - 2 a.b): a few hundred descriptors a side
+    # take a fraction of a millisecond, where OpenCV's brute-force k-NN matcher took 4 ms a pair.
+    squared = (np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :]) - 2.0 * (a @ b.T)
+    np.maximum(squared, 0.0, out=squared)
+    two = np.argpartition(squared, 1, axis=1)[:, :2]
+    rows = np.arange(len(a))
+    first, second = squared[rows, two[:, 0]], squared[rows, two[:, 1]]
+    swap = second < first
+    two[swap] = two[swap][:, ::-1]
+    first, second = np.minimum(first, second), np.maximum(first, second)
+    passing = np.sqrt(first) < ratio * np.sqrt(second)
+    matches = np.column_stack([rows[passing], two[passing, 0]]).astype(np.int64)
     if mutual and len(matches):
-        back = np.array([m[0].trainIdx for m in matcher.knnMatch(b, a, k=1)])
+        back = np.argmin(squared, axis=0)
         matches = matches[back[matches[:, 1]] == matches[:, 0]]
     return matches
 
@@ -112,62 +116,184 @@ def warp_points(matrix: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return out
 
 
-def frame(size: tuple[int, int]) -> np.ndarray:
-    """The corners (4, 2) of a W x H image, clockwise on screen from the top-left: [0, W] x [0, H]."""
-    w, h = size
-    return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+REDUCED_READS = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2, 4: cv2.IMREAD_REDUCED_GRAYSCALE_4,
+                 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+"""JPEG decodes at 1/2, 1/4 and 1/8 size from its DCT coefficients, far faster than a full decode and a resize."""
+PREFETCH_IMAGES = 32
+"""The matching process works this many images ahead of the projection."""
 
 
-def clip_halfplane(polygon: np.ndarray, a: float, b: float, c: float) -> np.ndarray:
-    """The part of a convex polygon (k, 2) where a x + b y + c >= 0 (one Sutherland-Hodgman step)."""
-    if len(polygon) == 0:
-        return polygon
-    value = polygon @ np.array([a, b]) + c
-    out = []
-    for i in range(len(polygon)):
-        j = (i + 1) % len(polygon)
-        if value[i] >= 0:
-            out.append(polygon[i])
-        if value[i] * value[j] < 0:
-            t = value[i] / (value[i] - value[j])
-            out.append(polygon[i] + t * (polygon[j] - polygon[i]))
-    return np.array(out).reshape(-1, 2)
+def working_image(path: Path, size: tuple[int, int], max_side_px: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The grey image reduced until its long side is at most ``max_side_px`` (0: full size), and its (x, y)
+    factors (working px per image px, ``size`` the image's (width, height)); None when it cannot be read."""
+    width, height = size
+    reduction = next((r for r in (1, 2, 4) if max(width, height) / r <= max_side_px), 8) if max_side_px > 0 else 1
+    image = cv2.imread(str(path), REDUCED_READS[reduction] | cv2.IMREAD_IGNORE_ORIENTATION)
+    if image is None:
+        return None
+    if max_side_px > 0 and max(image.shape) > max_side_px:
+        shrink = max_side_px / max(image.shape)
+        image = cv2.resize(image, (max(1, round(image.shape[1] * shrink)), max(1, round(image.shape[0] * shrink))),
+                           interpolation=cv2.INTER_AREA)
+    return image, np.array([image.shape[1] / width, image.shape[0] / height])
 
 
-def overlap_polygon(matrix: np.ndarray, neighbour_size: tuple[int, int], this_size: tuple[int, int]) -> np.ndarray:
-    """The neighbour's frame warped into this image by ``matrix`` and clipped to this image, (k, 2).
+Fit = tuple[np.ndarray, float]
+"""A homography mapping an earlier image's pixels to this one's, and its inliers' RMS in this image's pixels."""
+ImageRef = tuple[str, str, tuple[int, int]]
+"""(name, path, (width, height)) of an image, as the matching process is told of it."""
 
-    Where the frame crosses the homography's line at infinity (w = 0), only its part in
-    front (w > 0) is warped, so the warped region stays one convex polygon.
-    """
-    w_min = 1e-9 * np.abs(matrix[2]).max()
-    front = clip_halfplane(frame(neighbour_size), matrix[2, 0], matrix[2, 1], matrix[2, 2] - w_min)
-    polygon = warp_points(matrix, front)
-    width, height = this_size
-    for a, b, c in ((1.0, 0.0, 0.0), (-1.0, 0.0, width), (0.0, 1.0, 0.0), (0.0, -1.0, height)):
-        polygon = clip_halfplane(polygon, a, b, c)
-    return polygon
+class _Worker:
+    """The matching process's state: SURF features of the images a later pair still needs."""
+
+    def __init__(self) -> None:
+        self.features: dict[str, tuple[Features, np.ndarray] | None] = {}
+
+    def features_of(self, image: ImageRef, max_side_px: int, params: SurfParams) -> tuple[Features, np.ndarray] | None:
+        name, path, size = image
+        if name not in self.features:
+            working = working_image(Path(path), size, max_side_px)
+            self.features[name] = None if working is None else (detect_and_describe(working[0], params), working[1])
+        return self.features[name]
+
+    def match(self, this: ImageRef, earlier: list[ImageRef], forget: list[str], max_side_px: int,
+              params: SurfParams) -> tuple[dict[str, Fit | None], list[str]]:
+        """Image ``this``'s homographies from each ``earlier`` image (None where none was found), then forget the
+        features of the images ``forget`` names; also the names whose image was unreadable."""
+        b = self.features_of(this, max_side_px, params)
+        fits = {image[0]: surf_homography(self.features_of(image, max_side_px, params), b) for image in earlier}
+        unreadable = [image[0] for image in (this, *earlier) if self.features.get(image[0], ()) is None]
+        for name in forget:
+            self.features.pop(name, None)
+        return fits, unreadable
 
 
-def polygon_area(polygon: np.ndarray) -> float:
-    """Area of a simple polygon (k, 2) by the shoelace formula; 0 for fewer than 3 corners."""
-    if len(polygon) < 3:
-        return 0.0
-    x, y = polygon[:, 0], polygon[:, 1]
-    return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2)
-
-
-def estimate_overlap(this: Features, neighbour: Features, this_size: tuple[int, int],
-                     neighbour_size: tuple[int, int], ratio: float = 0.8, mutual: bool = True,
-                     threshold_px: float = 3.0, method: int = cv2.USAC_MAGSAC) -> OverlapEstimate:
-    """Seed 002's overlap: match descriptors, fit a RANSAC homography, warp the neighbour's frame into this image."""
-    matches = ratio_matches(this.descriptors, neighbour.descriptors, ratio=ratio, mutual=mutual)
-    fit = fit_homography(neighbour.xy[matches[:, 1]], this.xy[matches[:, 0]], threshold_px=threshold_px, method=method)
+def surf_homography(a: tuple[Features, np.ndarray] | None, b: tuple[Features, np.ndarray] | None) -> Fit | None:
+    """The homography from image a's pixels to image b's by their SURF features at the working resolution
+    (mutual ratio matches, USAC), back in full-size pixels, with its inliers' RMS in b's pixels; None without one."""
+    if a is None or b is None:
+        return None
+    (features_a, factors_a), (features_b, factors_b) = a, b
+    matches = ratio_matches(features_b.descriptors, features_a.descriptors, mutual=True)
+    fit = fit_homography(features_a.xy[matches[:, 1]], features_b.xy[matches[:, 0]])
     if fit is None:
-        return OverlapEstimate(matches=matches, fit=None, polygon=np.zeros((0, 2)), coverage=0.0)
-    polygon = overlap_polygon(fit.matrix, neighbour_size, this_size)
-    inlier_xy = this.xy[matches[fit.inliers, 0]].astype(np.float32)
-    hull = cv2.convexHull(inlier_xy).reshape(-1, 2)
-    area = polygon_area(polygon)
-    return OverlapEstimate(matches=matches, fit=fit, polygon=polygon,
-                           coverage=polygon_area(hull) / area if area > 0 else 0.0)
+        return None
+    # Working pixels are the image's pixels times its factors (continuous convention, [0, W] x [0, H]).
+    matrix = np.diag([1.0 / factors_b[0], 1.0 / factors_b[1], 1.0]) @ fit.matrix @ np.diag([*factors_a, 1.0])
+    return matrix / matrix[2, 2], fit.rms_px / float(factors_b.min())
+
+
+def _send(stream: BinaryIO, message: object) -> None:
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(struct.pack("<Q", len(data)) + data)
+    stream.flush()
+
+
+def _receive(stream: BinaryIO) -> object:
+    header = stream.read(8)
+    if len(header) < 8:
+        raise EOFError("the matching process ended")
+    (size,) = struct.unpack("<Q", header)
+    return pickle.loads(stream.read(size))  # noqa: S301 - our own child process, over its own pipe
+
+
+def serve(requests: BinaryIO, replies: BinaryIO) -> None:
+    """The matching process's loop: a request is :meth:`_Worker.match`'s arguments; None ends it."""
+    cv2.setNumThreads(1)  # one core: the projection has the other
+    worker = _Worker()
+    while (request := _receive(requests)) is not None:
+        _send(replies, worker.match(*request))
+
+
+class SurfMatcher:
+    """The homographies of each image's pairs with its covisible earlier images, from SURF matches, computed
+    ahead in a process of its own.
+
+    The process goes through the images in flight order: it computes an image's features (at the working
+    resolution), matches them with each of its earlier images' (computed before, in the same process) and fits
+    the homographies, keeping an image's features until its last pair is done. The projection asks for an
+    image's homographies when it reaches it, :data:`PREFETCH_IMAGES` images behind at most. A process, not a
+    thread: SURF's many small array operations hold Python's lock, and beside the projection on a thread they
+    ran at a third of their speed (57 ms an image at 250 px, against 15 ms alone). A plain child
+    (``python -m projection.matching``) rather than multiprocessing's spawn, which imports the parent's main
+    module again (PyTorch and all, seconds) before it can start; this one imports OpenCV, numpy and SciPy's
+    ndimage. Requests and replies are pickled over its pipes, at most :data:`PREFETCH_IMAGES` in flight, each
+    well under a kilobyte, so neither pipe can fill."""
+
+    def __init__(self, image_paths: dict[str, Path], sizes: dict[str, tuple[int, int]], order: list[str],
+                 earlier: dict[str, list[str]], max_side_px: int, params: SurfParams) -> None:
+        self._order = [name for name in order if name in image_paths]
+        position = {name: k for k, name in enumerate(self._order)}
+        self._position = position
+        self._refs = {name: (name, str(image_paths[name]), sizes[name]) for name in self._order}
+        self._earlier = {name: [e for e in earlier.get(name, []) if e in position] for name in self._order}
+        last_use = dict(position)
+        for name in self._order:
+            for early in self._earlier[name]:
+                last_use[early] = max(last_use[early], position[name])
+        self._forget_at: dict[int, list[str]] = {}
+        for name, k in last_use.items():
+            self._forget_at.setdefault(k, []).append(name)
+        self._settings = (max_side_px, params)
+        self._submitted = self._received = 0
+        self._unreadable: set[str] = set()
+        package_root = str(Path(__file__).resolve().parents[1])
+        environment = os.environ | {"PYTHONPATH": os.pathsep.join(filter(None, [package_root,
+                                                                               os.environ.get("PYTHONPATH")]))}
+        self._process: subprocess.Popen | None = subprocess.Popen(
+            [sys.executable, "-m", "projection.matching"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            env=environment)
+        self._submit_until(PREFETCH_IMAGES)
+
+    def close(self) -> None:
+        """End the matching process."""
+        if self._process is None:
+            return
+        try:
+            _send(self._process.stdin, None)
+            self._process.stdin.close()
+        except OSError:
+            pass
+        try:
+            self._process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+        self._process.stdout.close()
+        self._process = None
+
+    def _submit_until(self, position: int) -> None:
+        while self._process is not None and self._submitted < min(position, len(self._order)):
+            k = self._submitted
+            name = self._order[k]
+            _send(self._process.stdin, (self._refs[name], [self._refs[e] for e in self._earlier[name]],
+                                        self._forget_at.get(k, []), *self._settings))
+            self._submitted += 1
+
+    def homographies(self, name: str) -> dict[str, Fit | None]:
+        """Image ``name``'s homographies by earlier image (None where none was found or an image could not be
+        read). Images must be asked for in flight order, each once."""
+        position = self._position.get(name)
+        if position is None or self._process is None:
+            return {}
+        self._submit_until(position + 1 + PREFETCH_IMAGES)
+        fits: dict[str, Fit | None] = {}
+        unreadable: list[str] = []
+        try:
+            while self._received <= position:
+                fits, unreadable = _receive(self._process.stdout)
+                self._received += 1
+        except (EOFError, OSError, pickle.UnpicklingError) as err:
+            log.warning("projection: SURF matching stopped (%s); the rest use the mesh's overlap", err)
+            self._process.kill()
+            self._process.wait()
+            self._process = None
+            return {}
+        for missing in set(unreadable) - self._unreadable:
+            log.warning("%s: no readable image for SURF matching; its pairs use the mesh's overlap", missing)
+            self._unreadable.add(missing)
+        return fits
+
+
+if __name__ == "__main__":
+    serve(sys.stdin.buffer, sys.stdout.buffer)

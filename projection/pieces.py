@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from core.partial import ItemFiles, PartialStore, digest
+from projection.linking import Linker, Links, PlacedCrack2D
 from projection.raycast import MeshCaster, PosedCamera
 
 PARTIAL_BATCH = 16
@@ -44,30 +45,41 @@ class Piece:
     """The ``reject`` test took it for a joint: kept to absorb the joint's repeats, never reported."""
 
 
+COUNT_KEYS = ("rays", "rays_full", "hits", "duplicates", "rejected", "linked_points", "matched_segments",
+              "linked_segments", "overlap_pairs", "homography_pairs", "mesh_pairs")
+"""What one image's projection counts (``ImageProjection.counts``), summed over the images in ``stats.json``."""
+
+
 @dataclass
 class ImageProjection:
     """What projecting one image's features gave."""
 
     pieces: list[Piece]
-    rays: int
-    hits: int
-    duplicates: int
-    """Points dropped because an earlier image had already placed them."""
-    rejected: int = 0
-    """Segments the ``reject`` test marked as joints or formwork lines."""
+    counts: dict[str, int]
+    """:data:`COUNT_KEYS`: ``rays`` cast (visibility rays of the exact overlap included) and ``rays_full``, what
+    casting every skeleton and edge pixel would cost; ``hits``; ``duplicates``, points dropped because an earlier
+    image had already placed them (linked ones included); ``rejected``, segments the ``reject`` test marked as
+    joints or formwork lines; ``linked_points``, crack pixels linked to earlier images' points and not cast;
+    ``matched_segments``, segments an earlier image's crack was carried onto, ``linked_segments``, those of them
+    with linked pixels; ``overlap_pairs``, the earlier images matched, ``homography_pairs`` of them by a
+    homography that held, ``mesh_pairs`` by the exact overlap through the mesh."""
     sighted: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     """(n, 3) every crack point the image placed or saw again (its duplicates included, its joints not):
     which cracks an image found, though the incremental projection keeps only what is new."""
+    placed: PlacedCrack2D = field(default_factory=lambda: PlacedCrack2D(np.zeros((0, 2), np.float32),
+                                                                       np.zeros((0, 3))))
+    """The image's crack pixels with their surface points (cast or linked, joints included): what later
+    images link to."""
 
     def to_files(self) -> dict[str, bytes]:
         """The projection as the files of a partial-area item: counts and pieces as JSON, arrays exactly (npz)."""
-        arrays = {"sighted": self.sighted}
+        arrays = {"sighted": self.sighted, "placed.pixels": self.placed.pixels, "placed.points": self.placed.points}
         for k, piece in enumerate(self.pieces):
             arrays.update({f"{k}.points": piece.points, f"{k}.widths_mm": piece.widths_mm,
                            f"{k}.measured": piece.measured})
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)
-        document = {"rays": self.rays, "hits": self.hits, "duplicates": self.duplicates, "rejected": self.rejected,
+        document = {"counts": self.counts,
                     "pieces": [{"image": p.image, "segment": p.segment, "joint": p.joint} for p in self.pieces]}
         return {"projection.json": json.dumps(document).encode(), "arrays.npz": buffer.getvalue()}
 
@@ -78,8 +90,8 @@ class ImageProjection:
         with np.load(folder / "arrays.npz", allow_pickle=False) as arrays:
             pieces = [Piece(p["image"], p["segment"], arrays[f"{k}.points"], arrays[f"{k}.widths_mm"],
                             arrays[f"{k}.measured"], p["joint"]) for k, p in enumerate(document["pieces"])]
-            return ImageProjection(pieces, document["rays"], document["hits"], document["duplicates"],
-                                   document["rejected"], arrays["sighted"])
+            return ImageProjection(pieces, document["counts"], arrays["sighted"],
+                                   PlacedCrack2D(arrays["placed.pixels"], arrays["placed.points"]))
 
 
 class ProjectionResume:
@@ -177,85 +189,139 @@ Oblique = Callable[[np.ndarray, PosedCamera], np.ndarray]
 """(points (n, 3), view) -> (n,) True where the view sees the points too obliquely to place a crack."""
 
 
+def _cast_pairs(pairs: list[dict], skeleton: np.ndarray, linked: np.ndarray) -> list[dict]:
+    """The width pairs to cast: those whose skeleton point is not linked (all of them if that leaves none for a
+    segment with pixels not linked, whose widths would otherwise be lost)."""
+    if not pairs or not linked.any():
+        return pairs
+    nearest = cKDTree(skeleton).query(np.array([pair["skeleton_px"] for pair in pairs], dtype=float))[1]
+    kept = [pair for pair, index in zip(pairs, nearest, strict=True) if not linked[index]]
+    return kept if kept or linked.all() else pairs
+
+
 def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
                      placed: PlacedPoints | None, duplicate_tolerance_m: float,
                      reject: Callable[[np.ndarray, PosedCamera], bool] | None = None,
-                     oblique: Oblique | None = None) -> ImageProjection:
+                     oblique: Oblique | None = None, links: Links | None = None) -> ImageProjection:
     """Cast one image's segments; drop points within ``duplicate_tolerance_m`` of points already ``placed``.
 
+    ``links`` (over the image's segments' skeleton pixels, in order): pixels linked to an earlier image's points
+    take those points and are not cast, nor are their width pairs.
     ``reject`` (a joint test) marks a whole segment as a joint from its hits and the view; it is still
     placed, so the next image's pieces of the same joint are recognised as repeats.
     ``oblique`` drops hits the view sees too obliquely (beyond the mesh's own grazing flag).
     """
     pieces: list[Piece] = []
     sighted: list[np.ndarray] = []
-    rays = hits_total = duplicates = rejected = 0
+    placed_pixels: list[np.ndarray] = []
+    placed_points: list[np.ndarray] = []
+    counts = dict.fromkeys(COUNT_KEYS, 0)
+    start = 0
     for segment in features.get("segments", []):
         skeleton = np.asarray(segment["skeleton_px"], dtype=float).reshape(-1, 2)
         if len(skeleton) == 0:
             continue
-        hits = caster.cast_pixels(view, skeleton)
-        pair_px, pair_mm = _pair_widths_mm(view, caster, segment.get("pairs", []))
-        rays += len(skeleton) + 2 * len(segment.get("pairs", []))
-        keep = hits.ok
-        if oblique is not None and keep.any():
-            keep = keep & ~oblique(np.where(keep[:, None], hits.points, 0.0), view)
-        hits_total += int(keep.sum())
-        if not keep.any() or len(pair_mm) == 0:
+        span = slice(start, start + len(skeleton))
+        start += len(skeleton)
+        linked = links.linked[span] if links is not None else np.zeros(len(skeleton), bool)
+        grazed = links.grazed[span] if links is not None else np.zeros(len(skeleton), bool)
+        pairs = segment.get("pairs", [])
+        counts["rays_full"] += len(skeleton) + 2 * len(pairs)
+        if links is not None and links.matched[span].any():
+            counts["matched_segments"] += 1
+            counts["linked_segments"] += int(linked.any())
+        counts["linked_points"] += int(linked.sum())
+        points = np.full((len(skeleton), 3), np.nan)
+        keep = linked.copy()
+        if links is not None:
+            points[linked] = links.points[span][linked]
+            if oblique is not None and linked.any():
+                keep[linked] = ~oblique(points[linked], view)
+        cast = ~linked & ~grazed
+        if cast.any():
+            hits = caster.cast_pixels(view, skeleton[cast])
+            counts["rays"] += int(cast.sum())
+            good = hits.ok
+            if oblique is not None and good.any():
+                good = good & ~oblique(np.where(good[:, None], hits.points, 0.0), view)
+            points[cast] = hits.points
+            keep[cast] = good
+        cast_pairs = _cast_pairs(pairs, skeleton, linked | grazed)
+        pair_px, pair_mm = _pair_widths_mm(view, caster, cast_pairs)
+        counts["rays"] += 2 * len(cast_pairs)
+        counts["hits"] += int(keep.sum())
+        if not keep.any():
             continue
-        points = hits.points[keep]
+        placed_pixels.append(skeleton[keep].astype(np.float32))
+        placed_points.append(points[keep])
+        if len(pair_mm) == 0 and not linked.any():
+            continue
+        points = points[keep]
         joint = reject is not None and reject(points, view)
-        rejected += int(joint)
+        counts["rejected"] += int(joint)
+        if not joint:
+            sighted.append(points)
+        if len(pair_mm) == 0:  # every pixel linked: seen again, nothing new to place
+            continue
         # Each skeleton point takes the width of the nearest pair along the image (pairs are dense on a skeleton).
         nearest = cKDTree(pair_px).query(skeleton[keep])[1]
         widths = pair_mm[nearest]
         measured = np.linalg.norm(pair_px[nearest] - skeleton[keep], axis=1) < 0.5
-        if not joint:
-            sighted.append(points)
         if placed is not None:
             fresh = ~placed.near(points, duplicate_tolerance_m)
-            duplicates += int((~fresh).sum())
+            counts["duplicates"] += int((~fresh).sum())
             points, widths, measured = points[fresh], widths[fresh], measured[fresh]
         if len(points):
             pieces.append(Piece(features["image"], int(segment["id"]), points, widths, measured, joint))
-    return ImageProjection(pieces, rays, hits_total, duplicates, rejected,
-                           np.concatenate(sighted) if sighted else np.zeros((0, 3)))
+    if links is not None:
+        for key in ("overlap_pairs", "homography_pairs", "mesh_pairs"):
+            counts[key] = int(links.counts[key])
+        counts["rays"] += int(links.counts["visibility_rays"])
+    placed_2d = PlacedCrack2D(np.concatenate(placed_pixels) if placed_pixels else np.zeros((0, 2), np.float32),
+                              np.concatenate(placed_points) if placed_points else np.zeros((0, 3)))
+    return ImageProjection(pieces, counts, np.concatenate(sighted) if sighted else np.zeros((0, 3)), placed_2d)
+
+
+def skeleton_pixels(features: dict) -> np.ndarray:
+    """(n, 2) the skeleton pixels of an image's segments, in segment order (what :class:`Links` are over)."""
+    parts = [np.asarray(segment["skeleton_px"], dtype=float).reshape(-1, 2) for segment in features.get("segments", [])]
+    return np.concatenate(parts) if parts else np.zeros((0, 2))
 
 
 def project_incrementally(views: dict[str, PosedCamera], features: dict[str, dict], caster: MeshCaster,
-                          duplicate_tolerance_m: float, incremental: bool = True, progress=None,
+                          duplicate_tolerance_m: float, linker: Linker, progress=None,
                           reject: Callable[[np.ndarray, PosedCamera], bool] | None = None,
                           oblique: Oblique | None = None, resume: ProjectionResume | None = None
                           ) -> tuple[list[Piece], dict[str, int], dict[str, np.ndarray]]:
-    """Project every image's features in flight order (sorted names); return the pieces, counts and sightings.
+    """Project every image's features in the ``linker``'s flight order; return the pieces, counts and sightings.
 
-    With ``incremental`` False every point of every image is kept (the full projection the
-    benchmark compares against; its duplicates are left to the 3D merge). The sightings are
-    each image's :attr:`ImageProjection.sighted` points. ``resume``: replay the images an
-    interrupted run projected, and save this run's.
+    Each image's crack pixels are first linked to what its covisible earlier images placed (``linker``; its
+    mode ``off`` links nothing and casts everything); what is cast is de-duplicated against every point placed
+    so far (3 D), and the 3-D merge consolidates the rest. The sightings are each image's
+    :attr:`ImageProjection.sighted` points. ``resume``: replay the images an interrupted run projected, and save
+    this run's.
     """
     pieces: list[Piece] = []
     sightings: dict[str, np.ndarray] = {}
-    counts = {"rays": 0, "hits": 0, "duplicates": 0, "images": 0, "rejected_segments": 0}
-    placed = PlacedPoints() if incremental else None
-    for name in sorted(features):
-        if name not in views:
+    counts = dict.fromkeys(COUNT_KEYS, 0) | {"images": 0}
+    placed = PlacedPoints()
+    for position, name in enumerate(linker.order):
+        if name not in views or name not in features:
             continue
         result = resume.load(name) if resume is not None else None
         if result is None:
+            links = linker.links(name, views[name], skeleton_pixels(features[name]))
             result = project_features(views[name], features[name], caster, placed, duplicate_tolerance_m, reject,
-                                      oblique)
+                                      oblique, links)
             if resume is not None:
                 resume.add(name, result)
+        linker.placed(name, position, result.placed)
         pieces += result.pieces
         sightings[name] = result.sighted
-        if placed is not None:
-            for piece in result.pieces:
-                placed.add(piece.points)
-        counts["rays"] += result.rays
-        counts["hits"] += result.hits
-        counts["duplicates"] += result.duplicates
-        counts["rejected_segments"] += result.rejected
+        for piece in result.pieces:
+            placed.add(piece.points)
+        for key in COUNT_KEYS:
+            counts[key] += result.counts[key]
         counts["images"] += 1
         if progress is not None:
             progress(name)

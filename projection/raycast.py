@@ -36,7 +36,6 @@ from functools import cached_property, lru_cache
 import numpy as np
 import open3d as o3d
 import pycolmap
-from scipy.spatial.transform import Rotation
 
 CHUNK_RAYS = 1 << 17
 """Rays per Embree call. Small enough that a chunk's float32 rays and Embree's answers (~6 MB)
@@ -322,13 +321,6 @@ class PosedCamera:
             raise ValueError(f"cam_from_world must be 3x4, got {matrix.shape}")
         object.__setattr__(self, "cam_from_world", matrix)
 
-    @classmethod
-    def from_quaternion(cls, camera: pycolmap.Camera, qvec_wxyz: np.ndarray, tvec: np.ndarray) -> PosedCamera:
-        """From COLMAP's ``images.txt`` pose: quaternion (QW, QX, QY, QZ) and translation (TX, TY, TZ)."""
-        w, x, y, z = np.asarray(qvec_wxyz, dtype=float)
-        rotation = Rotation.from_quat([x, y, z, w]).as_matrix()
-        return cls(camera, np.column_stack([rotation, np.asarray(tvec, dtype=float)]))
-
     @property
     def rotation(self) -> np.ndarray:
         """R of X_cam = R X_world + t."""
@@ -415,9 +407,9 @@ class PosedCamera:
 class RayHits:
     """Nearest hits of n rays. Misses have NaN points and normals, triangle -1 and infinite distance.
 
-    ``normals`` and ``incidence_deg`` are worked out on first use, from ``triangles`` and
-    ``cosines``: the pipeline reads only points, distances and ``ok``, and writing 64 MB of
-    normals and angles for a 2 MP image cost ~15 % of a cast (bench_raycast.py).
+    ``normals`` are worked out on first use, from ``triangles``: the pipeline reads only
+    points, distances and ``ok``, and writing 64 MB of normals and angles for a 2 MP image
+    cost ~15 % of a cast (bench_raycast.py).
     """
 
     points: np.ndarray
@@ -445,11 +437,6 @@ class RayHits:
     def normals(self) -> np.ndarray:
         """(n, 3) unit face normals as the mesh orients them."""
         return np.stack([np.take(component, self.triangles) for component in self.face_normals], axis=1)
-
-    @cached_property
-    def incidence_deg(self) -> np.ndarray:
-        """(n,) angle between the ray and the face normal's line, 0 = head-on, 90 = grazing; NaN on a miss."""
-        return np.degrees(np.arccos(np.minimum(np.abs(self.cosines), 1.0)))
 
 
 RayFill = Callable[[int, int, np.ndarray], "np.ndarray | None"]
@@ -481,11 +468,6 @@ class MeshCaster:
         self._heights = np.append(np.einsum("ij,ij->i", normals, a), np.nan)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(local.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-
-    @property
-    def triangle_count(self) -> int:
-        """Number of faces in the scene."""
-        return len(self._heights) - 1
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """Nearest hits of rays from ``origins`` ((3,) shared, or (n, 3)) along unit ``directions`` (n, 3).
@@ -529,13 +511,22 @@ class MeshCaster:
         the camera's centre (the mesh is not hit more than ``tolerance_m`` before it:
         no occlusion), and that hit is not grazing. Pixel bounds are not checked here.
         """
+        clear, grazing = self.sight_lines(view, points, tolerance_m)
+        return clear & ~grazing
+
+    def sight_lines(self, view: PosedCamera, points: np.ndarray, tolerance_m: float = 1e-3
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """(clear, grazing), each (n,): whether the line from ``view``'s centre to each surface point (n, 3) is
+        clear (the point lies in front of the camera and is the first hit, within ``tolerance_m``), and whether
+        that hit is too oblique to place a crack on (the caster's grazing limit)."""
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         offsets = points - view.centre
         ranges = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))
         with np.errstate(invalid="ignore", divide="ignore"):
             hits = self.cast(view.centre, offsets / ranges[:, None])
             in_front = np.einsum("ij,j->i", offsets, view.rotation[2]) > 0
-            return in_front & hits.ok & (hits.distances >= ranges - tolerance_m)
+            clear = in_front & ~hits.miss & (hits.distances >= ranges - tolerance_m)
+            return clear, hits.grazing
 
     def _trace(self, origins: np.ndarray, directions: np.ndarray, fill: RayFill) -> RayHits:
         """Embree on float32 rays about the mesh centre, ``CHUNK_RAYS`` per call, then the float64 refinement.

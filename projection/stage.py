@@ -34,9 +34,20 @@ from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from projection.design import along_box_edge, oblique
 from projection.ids import PREVIOUS_INSPECTION, RERUN, EarlierCracks, assign_ids
 from projection.joints import ImageLines, JointFilter, ends_in_view, is_joint
+from projection.linking import (
+    Linker,
+    LinkMode,
+    LinkSettings,
+    covisible_earlier,
+    flight_order,
+    footprint_counts,
+    matched_images,
+    shared_point_counts,
+)
+from projection.matching import SurfMatcher
 from projection.measure import crack_record, resolution_floor_px
 from projection.merge import CollinearRule, MergedCrack, join_collinear, merge_pieces
-from projection.pieces import FOUND_MIN_POINTS, ProjectionResume, finders, project_incrementally
+from projection.pieces import FOUND_MIN_POINTS, ProjectionResume, finders, project_incrementally, skeleton_pixels
 from projection.raycast import MeshCaster, PosedCamera
 
 log = logging.getLogger(__name__)
@@ -50,8 +61,26 @@ class ProjectionOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    incremental: bool = True
-    """Skip crack points an earlier image already placed (seed 002); False projects everything."""
+    incremental: LinkMode = "mesh"
+    """Seed 002's incremental projection: each image's crack pixels that its covisible earlier images already
+    placed are linked to those points and not cast (projection.linking): ``surf`` finds them through SURF matches
+    and a USAC homography (the mesh's exact overlap where it does not hold), ``mesh`` through the exact overlap
+    alone, ``off`` casts every pixel. Whatever is cast is de-duplicated in 3 D against every point placed so far,
+    and the merge consolidates. ``mesh`` by default: on the test suite's simulated tower (36 views at scale 0.2)
+    both linked the same share of the crack pixels (rays cast 0.31 and 0.44 of casting all), but SURF, our own
+    in numpy, costs some 20-40 ms an image and a few ms a pair, where Embree casts a ray in about 2 us: surf
+    took 4-8 times as long as ``off``, mesh 1.0-1.5 times (tests/benchmarks/bench_projection.py)."""
+    overlap_neighbours: int = Field(6, ge=1)
+    """Earlier images each image is matched with: those sharing the most SfM points with it (a column's
+    neighbours above and below, and the columns beside it, not only the image before)."""
+    min_shared_points: int = Field(15, ge=1)
+    """Fewer shared SfM points than this and two images are not matched."""
+    surf_max_side_px: int = Field(256, ge=0)
+    """SURF runs on each image reduced by JPEG's own 1/2, 1/4 or 1/8 decoding until its long side is at most
+    this (0: full size). The homography only proposes links, each confirmed by the camera model to the
+    duplicate tolerance, so its accuracy need not be a full-size pixel's: on the test suite's simulated tower,
+    150 keypoints at 256 px linked as many pixels as 200 at 320 px and 400 at 500 px within 3 %, in a third of
+    the time of the latter."""
     duplicate_tolerance_gsd: float = Field(3.0, gt=0)
     """A point this close to one already placed is the same point seen again."""
     link_gsd: float = Field(6.0, gt=0)
@@ -138,18 +167,82 @@ class ProjectionOptions(BaseModel):
     structure, on its design surface (the mesh rounds corners off)."""
 
 
-def load_views(model_dir: Path) -> dict[str, PosedCamera]:
-    """Posed cameras of a COLMAP model (binary or text), by image name."""
+def read_model(model_dir: Path) -> pycolmap.Reconstruction:
+    """A COLMAP model (binary or text); an unreadable one is a :class:`UserError`."""
     try:
-        reconstruction = pycolmap.Reconstruction(str(model_dir))
+        return pycolmap.Reconstruction(str(model_dir))
     except Exception as err:  # pycolmap raises plain RuntimeError / ValueError on a bad folder
         raise UserError(f"{model_dir}: cannot read the COLMAP model: {err}") from err
-    views = {}
-    for image in reconstruction.images.values():
-        if image.has_pose:
-            views[image.name] = PosedCamera(reconstruction.cameras[image.camera_id],
-                                            image.cam_from_world().matrix())
-    return views
+
+
+def views_of(reconstruction: pycolmap.Reconstruction) -> dict[str, PosedCamera]:
+    """Posed cameras of a model, by image name."""
+    return {image.name: PosedCamera(reconstruction.cameras[image.camera_id], image.cam_from_world().matrix())
+            for image in reconstruction.images.values() if image.has_pose}
+
+
+def load_views(model_dir: Path) -> dict[str, PosedCamera]:
+    """Posed cameras of a COLMAP model (binary or text), by image name."""
+    return views_of(read_model(model_dir))
+
+
+def shared_points(reconstruction: pycolmap.Reconstruction) -> dict[tuple[str, str], int]:
+    """How many 3-D points each pair of posed images of a model shares (empty for a model without points)."""
+    names = {image_id: image.name for image_id, image in reconstruction.images.items() if image.has_pose}
+    point_ids, image_ids = [], []
+    for point_id, point in reconstruction.points3D.items():
+        for element in point.track.elements:
+            point_ids.append(point_id)
+            image_ids.append(element.image_id)
+    counts = shared_point_counts(np.asarray(point_ids, np.int64), np.asarray(image_ids, np.int64))
+    return {(names[a], names[b]): n for (a, b), n in counts.items() if a in names and b in names}
+
+
+def _with_cracks(counts: dict[tuple[str, str], int], with_cracks: set[str]) -> dict[tuple[str, str], int]:
+    """The pairs of images that both have crack pixels: only those can link anything."""
+    return {pair: n for pair, n in counts.items() if pair[0] in with_cracks and pair[1] in with_cracks}
+
+
+def _start_matching(reconstruction: pycolmap.Reconstruction, views: dict[str, PosedCamera], order: list[str],
+                    with_cracks: set[str], options: ProjectionOptions, image_dir: Path | None
+                    ) -> tuple[LinkSettings, dict[tuple[str, str], int], dict[str, list[str]], SurfMatcher | None,
+                               set[str]]:
+    """The link settings, the pairs' shared SfM points, each image's covisible earlier images (among the images
+    ``with_cracks``) and (``surf``) the SURF matcher, already matching the first images while the mesh loads."""
+    settings = LinkSettings(options.incremental, options.duplicate_tolerance_gsd, options.overlap_neighbours,
+                            options.min_shared_points, options.surf_max_side_px)
+    if options.incremental == "off":
+        return settings, {}, {}, None, with_cracks
+    counts = shared_points(reconstruction)
+    earlier = covisible_earlier(order, _with_cracks(counts, with_cracks), settings)
+    matcher = None
+    if options.incremental == "surf" and counts:
+        if image_dir is None:
+            log.warning("projection: no image folder given; surf matching falls back to the mesh's overlap")
+        else:
+            matcher = SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
+                                  {name: view.size for name, view in views.items()}, order, earlier,
+                                  settings.surf_max_side_px, settings.surf)
+    return settings, counts, earlier, matcher, with_cracks
+
+
+def _linker(settings: LinkSettings, counts: dict[tuple[str, str], int], earlier: dict[str, list[str]],
+            matcher: SurfMatcher | None, with_cracks: set[str], views: dict[str, PosedCamera], caster: MeshCaster,
+            order: list[str], image_dir: Path | None) -> tuple[Linker, dict[str, Any]]:
+    """The incremental projection's linker, and what ``stats.json`` says of its covisibility: the SfM points' or,
+    for a model of cameras only (a rig's, the simulator's true cameras), the cameras' footprints on the mesh."""
+    if settings.mode == "off":
+        return Linker(settings, order, {}, caster), {"covisibility": "none", "covisibility_rays": 0}
+    source, rays = "sfm points", 0
+    if not counts:
+        (counts, rays), source = footprint_counts({name: views[name] for name in with_cracks}, caster), "footprints"
+        settings = replace(settings, min_shared_points=1)
+        earlier = covisible_earlier(order, counts, settings)
+        if settings.mode == "surf" and image_dir is not None:
+            matcher = SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
+                                  {name: view.size for name, view in views.items()}, order, earlier,
+                                  settings.surf_max_side_px, settings.surf)
+    return Linker(settings, order, earlier, caster, matcher), {"covisibility": source, "covisibility_rays": rays}
 
 
 def load_mesh(path: Path, grazing_limit_deg: float = 75.0) -> MeshCaster:
@@ -289,19 +382,25 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
                    structure: CylinderSpec | FrustumSpec | BoxSpec | None = None,
                    options: ProjectionOptions | None = None, origin: dict | None = None,
                    partial_dir: Path | None = None, previous_path: Path | None = None,
-                   previous_inspection_path: Path | None = None) -> list[Path]:
+                   previous_inspection_path: Path | None = None, image_dir: Path | None = None,
+                   capture_times: dict[str, str] | None = None) -> list[Path]:
     """Project, merge and measure; write ``cracks.json`` and ``stats.json`` into ``out_dir``.
 
     ``partial_dir``: the partial area (:mod:`core.partial`) each image's projection is saved to, a batch at a
     time, and a rerun after a kill replays them from (``stats.json`` ``reused_items``); the caller removes it
     once the outputs are in place. ``previous_path``: the ``cracks.json`` this run replaces (absent or unreadable:
     none), ``previous_inspection_path``: a previous inspection's; cracks found again keep their ids
-    (:mod:`projection.ids`)."""
+    (:mod:`projection.ids`). ``image_dir``: the images (by name) the ``surf`` mode matches; ``capture_times``
+    (ISO 8601 by name) set the flight order with the names."""
     options = options or ProjectionOptions()
     begin = time.perf_counter()
-    views = load_views(model_dir)
-    caster = load_mesh(mesh_path, options.grazing_limit_deg)
+    reconstruction = read_model(model_dir)
+    views = views_of(reconstruction)
     features = load_features(features_dir)
+    order = flight_order([name for name in features if name in views], capture_times)
+    with_cracks = {name for name in order if len(skeleton_pixels(features[name]))}
+    matching = _start_matching(reconstruction, views, order, with_cracks, options, image_dir)
+    caster = load_mesh(mesh_path, options.grazing_limit_deg)
     resume = None if partial_dir is None else _resume(partial_dir, model_dir, mesh_path, features_dir, structure,
                                                       options)
     missing = sorted(name for name in views if name not in features)
@@ -324,13 +423,17 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     def joint(points: np.ndarray) -> bool:
         return is_joint(points, structure, limits) and not ends_in_view(points, views, caster, limits, structure, lines)
 
+    linker, covisibility = _linker(*matching, views, caster, order, image_dir)
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
         too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
                        if structure is not None else None)
-        pieces, counts, sightings = project_incrementally(
-            views, features, caster, options.duplicate_tolerance_gsd * gsd_m, options.incremental,
-            progress=lambda _: bar.update(), reject=joint_in_view if options.joint_filter else None,
-            oblique=too_oblique, resume=resume)
+        try:
+            pieces, counts, sightings = project_incrementally(
+                views, features, caster, options.duplicate_tolerance_gsd * gsd_m, linker,
+                progress=lambda _: bar.update(), reject=joint_in_view if options.joint_filter else None,
+                oblique=too_oblique, resume=resume)
+        finally:
+            linker.close()
     released, joint_lines = (_release_unconfirmed_joints(pieces, sightings, joint, options, gsd_m)
                              if options.joint_filter else (0, []))
     timings["project"] = time.perf_counter() - begin
@@ -351,17 +454,22 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     if origin:
         document["origin"] = {key: origin[key] for key in ("lat", "lon", "alt_m")}
     stats = {"schema": STATS_SCHEMA, "images": counts["images"], "images_without_features": missing,
-             "rays": counts["rays"], "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
-             "joint_segments_rejected": counts["rejected_segments"] - released,
+             "mode": options.incremental, "rays_cast": counts["rays"] + covisibility["covisibility_rays"],
+             "rays_full": counts["rays_full"], "overlap_pairs": counts["overlap_pairs"],
+             "homography_pairs": counts["homography_pairs"], "mesh_pairs": counts["mesh_pairs"],
+             "matched_segments": counts["matched_segments"], "linked_segments": counts["linked_segments"],
+             "linked_points": counts["linked_points"], "covisibility": covisibility["covisibility"],
+             "hits": counts["hits"], "duplicates_skipped": counts["duplicates"],
+             "joint_segments_rejected": counts["rejected"] - released,
              "joint_segments_released": released, "joint_lines_rejected": len(dropped["lines"]),
-             "overlaps": counts["duplicates"], "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
+             "pieces": len(cracks_only), "merged": len(cracks_only) - len(merged),
              "collinear_bridges": sum(len(m.bridges) for m in merged),
              "edge_lines_rejected": len(dropped["edges"]),
              "dropped_short": len(dropped["short"]),
              "dropped_stubby": len(measured) - len(records),
              "dropped_unconfirmed": len(records) - len(confirmed),
              "cracks": len(confirmed), "gsd_mm": gsd_mm, "rejected_candidates": rejected,
-             "incremental": options.incremental, "reused_items": resume.reused if resume is not None else 0,
+             "reused_items": resume.reused if resume is not None else 0,
              "timings_s": {k: round(v, 3) for k, v in timings.items()}}
     out_dir = Path(out_dir)
     return [write_json_atomic(out_dir / CRACKS_JSON, document), write_json_atomic(out_dir / STATS_JSON, stats)]

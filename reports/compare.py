@@ -1,9 +1,12 @@
 """Comparison with a previous inspection's cracks.json: new, grown, unchanged, not found again.
 
-Cracks are paired by where they are on the surface: the distance of a pair is the median,
-over the shorter crack's polyline points, of the distance to the other crack's polyline
-(so a crack that grew at one end still pairs with its earlier self). Pairs closer than
-``distance_m`` are taken greedily, closest first, one to one. A paired crack has *grown*
+Cracks are paired by id first: the projection gives a crack it matched to the previous
+inspection's that crack's id (``projection.ids``), so a crack and its earlier self share it.
+The rest (a previous inspection from before those ids, a crack the projection did not match)
+are paired by where they are on the surface: the distance of a pair is the median, over the
+shorter crack's polyline points, of the distance to the other crack's polyline (so a crack
+that grew at one end still pairs with its earlier self). Pairs closer than ``distance_m`` are
+taken greedily, closest first, one to one. A paired crack has *grown*
 when its length grew by more than ``max(length_mm, length_rel x previous length)`` or its
 maximum width by more than ``max(width_mm, 2 sqrt(u_now^2 + u_before^2))`` — twice the
 combined width uncertainty, so measurement noise alone does not read as growth; otherwise it
@@ -94,6 +97,13 @@ def compare(current: list[dict[str, Any]], previous: list[dict[str, Any]],
     """Classify every current and previous crack; rows in current order, then the ones not found again."""
     now_points = [_points(c) for c in current]
     before_points = [_points(c) for c in previous]
+    previous_by_id = {str(c["id"]): j for j, c in enumerate(previous) if c.get("id") is not None}
+    pairs: dict[int, tuple[int, float]] = {}
+    for i, crack in enumerate(current):
+        j = previous_by_id.get(str(crack.get("id")))
+        if j is not None:
+            pairs[i] = (j, _distance(now_points[i], before_points[j]))
+    taken = {j for j, _ in pairs.values()}
     candidates = []
     if now_points and before_points:
         # Prefilter by bounding boxes grown by the tolerance: a 500 x 500 comparison stays cheap.
@@ -103,11 +113,11 @@ def compare(current: list[dict[str, Any]], previous: list[dict[str, Any]],
         before_hi = np.array([p.max(axis=0) for p in before_points])
         overlap = np.all((now_lo[:, None] <= before_hi[None]) & (before_lo[None] <= now_hi[:, None]), axis=2)
         for i, j in zip(*np.nonzero(overlap), strict=True):
+            if i in pairs or j in taken:
+                continue
             d = _distance(now_points[i], before_points[j])
             if d <= tolerances.distance_m:
                 candidates.append((d, int(i), int(j)))
-    pairs: dict[int, tuple[int, float]] = {}
-    taken: set[int] = set()
     for d, i, j in sorted(candidates):
         if i not in pairs and j not in taken:
             pairs[i] = (j, d)

@@ -575,6 +575,31 @@ def _rejected_table(rejected: list[dict[str, Any]], s: _Styles) -> list[Flowable
             _grid(table, [70 * mm, 25 * mm, 25 * mm, TEXT_W - 120 * mm], s)]
 
 
+PROJECTION_MODES = {
+    "surf": "incremental: SURF matches and USAC homographies with the covisible earlier images (the mesh's exact "
+            "overlap where a homography did not hold); crack pixels already placed are linked, not cast again",
+    "mesh": "incremental: the exact overlap with the covisible earlier images through the mesh; crack pixels "
+            "already placed are linked, not cast again",
+    "off": "every crack pixel of every image cast; repeats removed in 3-D"}
+
+
+def _projection_rows(proj: dict[str, Any] | None) -> list[tuple[str, str]]:
+    """The projection's method and its savings: which incremental mode ran, the rays it cast against casting all."""
+    if not proj:
+        return []
+    rows = _rows(proj, [("mode", "Mode", lambda v: PROJECTION_MODES.get(str(v), str(v)))])
+    if proj.get("rays_full"):
+        cast, full = int(proj.get("rays_cast", 0)), int(proj["rays_full"])
+        rows.append(("Rays cast", f"{cast:,} of {full:,} ({100 * cast / full:.0f} %)"))
+    if proj.get("overlap_pairs"):
+        rows.append(("Image pairs matched", f"{proj['overlap_pairs']} ({proj.get('homography_pairs', 0)} by "
+                                            f"homography, {proj.get('mesh_pairs', 0)} through the mesh)"))
+        rows.append(("Segments linked", f"{proj.get('linked_segments', 0)} of {proj.get('matched_segments', 0)} "
+                                        "matched to earlier images' cracks"))
+    return rows + _rows(proj, [("hits", "Hits", _text), ("duplicates_skipped", "Points seen again (dropped)", _text),
+                               ("merged", "Pieces merged", _text), ("cracks", "Cracks", _text)])
+
+
 def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
     inputs = content.inputs
     plan = inputs.plan.derived.to_dict() if inputs.plan is not None else None
@@ -608,9 +633,7 @@ def _method(content: ReportContent, s: _Styles) -> list[Flowable]:
                                if isinstance(v, dict) else _text(v))])),
         ("Segmentation", _rows(seg, [("images", "Images segmented", _text), ("model", "Model", _text),
                                      ("thresholds", "Thresholds", _text), ("cracks_px", "Crack pixels", _text)])),
-        ("Projection", _rows(proj, [("rays", "Rays cast", _text), ("hits", "Hits", _text),
-                                    ("overlaps", "Image overlaps", _text), ("merged", "Pieces merged", _text),
-                                    ("cracks", "Cracks", _text)])),
+        ("Projection", _projection_rows(proj)),
     ]
     story: list[Flowable] = [PageBreak(), _p("Method and quality", s.h1),
                              _p("Figures as the processing stages recorded them (their stats.json files); the "

@@ -98,7 +98,7 @@ def test_ray_plane_intersection_is_exact_far_from_the_origin():
     assert np.abs(hits.distances - t).max() < 1e-9
     assert np.abs(hits.points - (origins + t[:, None] * directions)).max() < 1e-9
     incidence = np.degrees(np.arccos(np.abs(directions @ normal)))
-    assert np.abs(hits.incidence_deg - incidence).max() < 1e-7
+    assert np.abs(np.degrees(np.arccos(np.abs(hits.cosines))) - incidence).max() < 1e-7
     assert np.array_equal(hits.grazing, incidence > caster.grazing_limit_deg)
     assert np.allclose(np.abs(hits.normals @ normal), 1.0)
 
@@ -110,7 +110,7 @@ def test_grazing_hits_are_flagged_not_dropped(angle_deg, grazing):
     a = np.radians(angle_deg)
     hits = plane.cast(np.array([0.0, 0.0, 1.0]), np.array([[np.sin(a), 0.0, -np.cos(a)]]))
     assert not hits.miss[0]
-    assert hits.incidence_deg[0] == pytest.approx(angle_deg, abs=1e-9)
+    assert np.degrees(np.arccos(abs(hits.cosines[0]))) == pytest.approx(angle_deg, abs=1e-9)
     assert hits.grazing[0] == grazing
     assert hits.ok[0] == (not grazing)
     assert hits.points[0] == pytest.approx([np.tan(a), 0.0, 0.0], abs=1e-9)
@@ -123,7 +123,7 @@ def test_misses_are_flagged_with_nan_and_minus_one(tower):
     assert hits.miss.tolist() == [True, False, True, True]
     assert hits.triangles[[0, 2, 3]].tolist() == [-1, -1, -1]
     assert np.isinf(hits.distances[[0, 2, 3]]).all() and np.isnan(hits.points[[0, 2, 3]]).all()
-    assert np.isnan(hits.normals[[0, 2, 3]]).all() and np.isnan(hits.incidence_deg[[0, 2, 3]]).all()
+    assert np.isnan(hits.normals[[0, 2, 3]]).all() and np.isnan(hits.cosines[[0, 2, 3]]).all()
     assert not hits.grazing.any()
     assert hits.distances[1] == pytest.approx(10.0 - RADIUS, abs=1e-9)
 
@@ -171,15 +171,7 @@ def test_chunked_casting_equals_one_call(tower, monkeypatch):
     assert np.array_equal(whole.points, chunked.points)
 
 
-def test_quaternion_pose_matches_pycolmap():
-    rng = np.random.default_rng(3)
-    xyzw = rng.normal(size=4)
-    xyzw /= np.linalg.norm(xyzw)
-    t = rng.normal(size=3)
-    rigid = pycolmap.Rigid3d(pycolmap.Rotation3d(xyzw), t)
-    view = PosedCamera.from_quaternion(radial_camera(), [xyzw[3], *xyzw[:3]], t)
-    assert np.allclose(view.cam_from_world, rigid.matrix(), atol=1e-12)
-    assert np.allclose(view.rotation @ view.centre + t, 0.0, atol=1e-12)
+def test_a_pose_must_be_three_by_four():
     with pytest.raises(ValueError, match="3x4"):
         PosedCamera(radial_camera(), np.eye(4))
 

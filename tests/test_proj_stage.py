@@ -73,12 +73,14 @@ def write_true_features(data: Path, truth: dict, out: Path) -> None:
         (out / f"{Path(name).stem}.features.json").write_text(json.dumps(document))
 
 
-def test_every_crack_once_with_true_length_and_width(mission):
+@pytest.mark.parametrize("mode", ["surf", "mesh", "off"])
+def test_every_crack_once_with_true_length_and_width(mission, mode):
     data, truth, features, root = mission
     structure = load_inspection_spec(TOWER).structure
     # Exact features resolve widths far below the pixel: evaluate at a nominal 0.1 mm GSD.
-    written = project_cracks(data / "truth", data / "truth" / "structure.ply", features, root / "incremental",
-                             structure, ProjectionOptions(min_length_mm=5), origin=truth.get("origin"))
+    written = project_cracks(data / "truth", data / "truth" / "structure.ply", features, root / mode,
+                             structure, ProjectionOptions(min_length_mm=5, incremental=mode),
+                             origin=truth.get("origin"), image_dir=data / "images")
     assert_conforms(written[0])  # projection/stats.json has no shared contract
     cracks = json.loads(written[0].read_text())
     stats = json.loads(written[1].read_text())
@@ -87,7 +89,8 @@ def test_every_crack_once_with_true_length_and_width(mission):
     assert result["precision"] == 1.0
     assert result["duplicates"] == 0
     assert len(cracks["cracks"]) == len(truth["cracks"])
-    assert stats["duplicates_skipped"] > 0  # the overlap was seen and not projected twice
+    assert stats["mode"] == mode
+    assert stats["duplicates_skipped"] > 0 or stats["linked_points"] > 0  # the overlap was not placed twice
     assert result["length_rel_err_mean"] < 0.02
     assert result["width_rel_err_mean"] < 0.05
     assert result["localization_mm_mean"] < 0.5
@@ -96,14 +99,38 @@ def test_every_crack_once_with_true_length_and_width(mission):
         c["location"]["azimuth_deg"] // 10 for c in truth["cracks"]} or by_truth
 
 
-def test_full_projection_merges_to_the_same_cracks(mission):
+def test_incremental_projection_links_what_earlier_images_placed(mission):
+    """Seed 002: in the overlap, a crack an earlier image placed is linked, not cast again; casting everything
+    (``off``) costs every ray, and both give the same cracks."""
     data, truth, features, root = mission
-    written = project_cracks(data / "truth", data / "truth" / "structure.ply", features, root / "full",
-                             options=ProjectionOptions(incremental=False, min_length_mm=5))
-    full = json.loads(written[0].read_text())
-    assert json.loads(written[1].read_text())["duplicates_skipped"] == 0
-    result = evaluate(full, truth | {"gsd_mm": 0.1})
-    assert result["duplicates"] == 0 and result["recall_all"] == 1.0
+    stats = {mode: json.loads((root / mode / "stats.json").read_text()) for mode in ("surf", "mesh", "off")}
+    assert stats["off"]["rays_cast"] == stats["off"]["rays_full"] and stats["off"]["linked_segments"] == 0
+    for mode in ("surf", "mesh"):
+        assert stats[mode]["rays_full"] == stats["off"]["rays_full"]
+        assert stats[mode]["linked_segments"] > 0 and stats[mode]["overlap_pairs"] > 0
+        assert stats[mode]["rays_cast"] < 0.6 * stats[mode]["rays_full"]
+        assert stats[mode]["covisibility"] == "footprints"  # true cameras: no SfM points
+    assert stats["surf"]["homography_pairs"] > 0  # SURF and USAC on the rendered images
+    ids = {mode: [c["id"] for c in json.loads((root / mode / "cracks.json").read_text())["cracks"]]
+           for mode in ("surf", "mesh", "off")}
+    assert ids["surf"] == ids["mesh"] == ids["off"]
+
+
+def test_ids_stay_when_the_flight_order_changes(mission, tmp_path):
+    """Another order of the input images (reversed capture times) links other pixels to other images' points,
+    and gives the same cracks with the same ids."""
+    data, truth, features, _ = mission
+    names = sorted(p.name for p in (data / "images").iterdir())
+    reversed_times = {name: f"2025-06-01T10:{59 - k // 60:02d}:{59 - k % 60:02d}" for k, name in enumerate(names)}
+    documents = {}
+    for order, times in (("forward", None), ("reversed", reversed_times)):
+        written = project_cracks(data / "truth", data / "truth" / "structure.ply", features, tmp_path / order,
+                                 options=ProjectionOptions(min_length_mm=5, incremental="mesh"), capture_times=times)
+        documents[order] = json.loads(written[0].read_text())["cracks"]
+    assert [c["id"] for c in documents["forward"]] == [c["id"] for c in documents["reversed"]]
+    assert len(documents["forward"]) == len(truth["cracks"])
+    for a, b in zip(documents["forward"], documents["reversed"], strict=True):
+        assert b["length_mm"] == pytest.approx(a["length_mm"], rel=0.02)
 
 
 def test_same_point_from_two_cameras_agrees(mission):

@@ -59,3 +59,22 @@ def test_comparison_section_in_the_report(tmp_path):
     assert "Comparison with the previous inspection" in text
     assert "2 new, 2 grown, 1 unchanged, 2 not found again" in text
     assert "P009" in text
+
+
+def test_cracks_pair_by_id_before_place(tmp_path):
+    """The projection kept the previous inspection's id: that pairs the crack with its earlier self even 20 cm
+    off (a georegistration that moved) and before a nearer crack of another id."""
+    work = make_workspace(tmp_path, images=0, mesh=False, plan=False, stats=False)
+    current = json.loads((work / "projection" / "cracks.json").read_text())["cracks"]
+    before = copy.deepcopy(current)
+    moved = next(c for c in before if c["id"] == "C005")
+    moved["polyline_m"] = (np.asarray(moved["polyline_m"]) + [0, 0, 0.2]).tolist()
+    changes = compare(current, before, Tolerances())
+    assert all(c.status == UNCHANGED and c.current["id"] == c.previous["id"] for c in changes)
+    c005 = next(c for c in changes if c.current["id"] == "C005")
+    assert c005.distance_m > 0.15
+    # Ids swapped between two cracks: each pairs with the crack of its id, wherever it lies.
+    swapped = copy.deepcopy(current)
+    swapped[0]["id"], swapped[1]["id"] = swapped[1]["id"], swapped[0]["id"]
+    pairs = {c.current["id"]: c.previous for c in compare(current, swapped, Tolerances())}
+    assert pairs[current[0]["id"]]["polyline_m"] == current[1]["polyline_m"]

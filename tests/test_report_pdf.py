@@ -62,6 +62,11 @@ def test_every_crack_and_its_measurements_are_in_the_pdf(mission):
         assert field in text
     for figure in ("0.610 px", "12.3 mm", "Georegistration", "poisson", "Standoff"):
         assert figure in text
+    # The projection's method: which incremental mode ran, and what it saved.
+    method = re.sub(r"\s+", " ", text)
+    assert "SURF matches and USAC homographies" in method
+    assert "41,000 of 100,000 (41 %)" in method and "12 (9 by homography, 3 through the mesh)" in method
+    assert "18 of 20 matched" in method
 
 
 def test_pdf_creation_and_modification_dates_are_the_report_date(mission):

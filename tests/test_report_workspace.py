@@ -212,8 +212,9 @@ def write_stats(work: Path, images: int, mesh_triangles: int) -> None:
                                                                                 "version": "0.1"},
         "thresholds": {"grid": 0.5, "otsu": "auto"}, "cracks_px": 5321, "timings_s": {"inference": 20.0}})
     write_json(work / "projection" / "stats.json", {
-        "schema": "towerscan.projection-stats/1", "rays": 100000, "hits": 99000, "overlaps": 12, "merged": 3,
-        "cracks": 5, "timings_s": {"cast": 3.0}})
+        "schema": "towerscan.projection-stats/1", "mode": "surf", "rays_cast": 41000, "rays_full": 100000,
+        "overlap_pairs": 12, "homography_pairs": 9, "mesh_pairs": 3, "matched_segments": 20, "linked_segments": 18,
+        "hits": 99000, "duplicates_skipped": 1200, "merged": 3, "cracks": 5, "timings_s": {"cast": 3.0}})
 
 
 def test_simulated_workspace_conforms(tmp_path: Path) -> None:

@@ -111,7 +111,7 @@ def main(argv: list[str]) -> int:
     raw_hit = np.isfinite(raw_scene.cast_rays(rays_tensor)["t_hit"].numpy())
     result = {
         "machine": {"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]},
-        "triangles": caster.triangle_count,
+        "triangles": len(faces),
         "rays": len(xy),
         "rounds": args.rounds,
         "best_s": {name: round(seconds, 4) for name, seconds in best.items()},
@@ -127,7 +127,7 @@ def main(argv: list[str]) -> int:
         "goal_fraction_of_raw": GOAL,
         "goal_met": all(raw / best[f"MeshCaster.cast_pixels {m}"] >= GOAL for m in ("PINHOLE", "SIMPLE_RADIAL")),
     }
-    print(f"ray casting benchmark: {len(xy)} rays, {caster.triangle_count} triangles, {os.cpu_count()} CPUs, "
+    print(f"ray casting benchmark: {len(xy)} rays, {len(faces)} triangles, {os.cpu_count()} CPUs, "
           f"load {result['machine']['load_avg_1min']:.1f}, best of {args.rounds}")
     print(f"{'method':46s} {'s':>8s} {'Mrays/s':>9s} {'of raw':>7s}")
     for name, seconds in best.items():
