@@ -7,10 +7,14 @@ from itertools import combinations
 
 import cv2
 import numpy as np
+import pycolmap
 import pytest
 
-from projection.linking import LinkSettings, covisible_earlier, flight_order, shared_point_counts
+from geometry.optics import Intrinsics, pose_from_attitude
+from projection.linking import Linker, LinkSettings, covisible_earlier, flight_order, shared_point_counts
 from projection.matching import SurfMatcher, warp_points, working_image
+from projection.pieces import project_incrementally
+from projection.raycast import MeshCaster, PosedCamera
 from tests.test_proj_matching import TRUE_H, frame_corners, neighbour_and_this
 
 
@@ -76,3 +80,49 @@ def test_the_working_image_is_the_jpegs_reduced_decoding(tmp_path):
     assert max(small.shape) == 100 and factors[0] == pytest.approx(0.1)
     assert working_image(tmp_path / "a.jpg", (1000, 750), 0)[0].shape == (750, 1000)
     assert working_image(tmp_path / "missing.jpg", (1000, 750), 300) is None
+
+
+def _wall_views() -> tuple[MeshCaster, dict[str, PosedCamera]]:
+    """A wall y = 0 and two cameras 2 m from it, looking north, the second 0.4 m to the east of the first."""
+    wall = MeshCaster(np.array([[-10.0, 0, -10], [10, 0, -10], [10, 0, 10], [-10, 0, 10]]),
+                      np.array([[0, 1, 2], [0, 2, 3]]))
+    intr = Intrinsics(640, 480, 600.0, 600.0, 320.0, 240.0)
+    views = {}
+    for name, east in (("0001.jpg", 0.0), ("0002.jpg", 0.4)):
+        pose = pose_from_attitude(np.array([east, -2.0, 0.0]), 0.0, 0.0)
+        camera = pycolmap.Camera(model=intr.model, width=intr.width, height=intr.height,
+                                 params=intr.colmap_params())
+        views[name] = PosedCamera(camera, np.column_stack([pose.rotation, pose.translation]))
+    return wall, views
+
+
+def _features_of_crack(name: str, view: PosedCamera, points: np.ndarray, half_width_m: float) -> dict:
+    """One segment: the crack's points as the view sees them, a width pair at every point."""
+    skeleton = view.project(points)[0]
+    up, down = view.project(points + [0, 0, half_width_m])[0], view.project(points - [0, 0, half_width_m])[0]
+    pairs = [{"skeleton_px": s.tolist(), "edge_px": [a.tolist(), b.tolist()]}
+             for s, a, b in zip(skeleton, up, down, strict=True)]
+    return {"image": name, "segments": [{"id": 1, "skeleton_px": skeleton.tolist(), "pairs": pairs}]}
+
+
+def test_a_segment_seen_in_two_images_is_linked_once():
+    """The crack lies in both frames: the first image casts it, the second links every pixel to those points
+    (not cast again, its width pairs neither), and it is placed once."""
+    wall, views = _wall_views()
+    crack = np.column_stack([np.linspace(0.05, 0.35, 200), np.zeros(200), np.linspace(-0.1, 0.05, 200)])
+    features = {name: _features_of_crack(name, view, crack, 0.0005) for name, view in views.items()}
+    order = flight_order(views)
+    settings = LinkSettings("mesh", 3.0)
+    linker = Linker(settings, order, covisible_earlier(order, {("0001.jpg", "0002.jpg"): 100}, settings), wall)
+    pieces, counts, sightings = project_incrementally(views, features, wall, 0.0015, linker)
+    assert counts["rays_full"] == 2 * (200 + 2 * 200)
+    assert counts["linked_points"] == 200 and counts["linked_segments"] == counts["matched_segments"] == 1
+    # The second image cast only the sight lines of its candidates, sampled: every 8th of 200.
+    assert counts["rays"] == 600 + 25
+    assert [piece.image for piece in pieces] == ["0001.jpg"] and len(pieces[0].points) == 200
+    assert np.abs(pieces[0].points - crack).max() < 1e-6
+    assert len(sightings["0002.jpg"]) == 200  # it found the crack, though it placed nothing new
+    off = Linker(LinkSettings("off", 3.0), order, {}, wall)
+    pieces_off, counts_off, _ = project_incrementally(views, features, wall, 0.0015, off)
+    assert counts_off["rays"] == counts_off["rays_full"] == counts["rays_full"]
+    assert sum(len(p.points) for p in pieces_off) == 200  # the 3-D tolerance dropped the second image's
