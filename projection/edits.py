@@ -18,8 +18,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from core.errors import UserError
+from geometry.polylines import arc_length
 from projection.measure import StructureSpec, calibrated_width_error, crack_record
-from projection.merge import MergedCrack, _bridged, arc_length_m
+from projection.merge import MergedCrack, _bridged
 
 MAX_SPLIT_DISTANCE_M = 0.5
 """A split point farther than this from the crack's main polyline is a mistake (another crack, a typo)."""
@@ -127,7 +128,7 @@ def _split(record: dict[str, Any], at_m: np.ndarray, gsd_mm: float) -> tuple[Mer
         cut = segment + 1
     halves = [(main[:cut + 1], widths[:cut + 1], sorted(k for k in bridges if k < cut)),
               (main[cut:], widths[cut:], sorted(k - cut for k in bridges if k >= cut))]
-    if min(arc_length_m(points)[-1] for points, _, _ in halves) < MIN_PIECE_M:
+    if min(arc_length(points)[-1] for points, _, _ in halves) < MIN_PIECE_M:
         raise UserError(f"at_m is at an end of the crack: a piece would be shorter than {MIN_PIECE_M * 1000:g} mm")
     # Each branch goes with the half its first point is nearer to.
     nearer_first = [_nearest_on_polyline(halves[0][0], branch[0])[2] <= _nearest_on_polyline(halves[1][0], branch[0])[2]

@@ -17,9 +17,10 @@ import math
 import numpy as np
 
 from geometry.chart import chart_for
+from geometry.polylines import arc_length
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import box_face_index
-from projection.merge import MergedCrack, arc_length_m
+from projection.merge import MergedCrack
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
 MAX_WIDTH_RUN_GSD = 10.0
@@ -122,7 +123,7 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     lengths, areas, sampled = [], [], []
     bridged_mm = 0.0
     for number, (points, widths) in enumerate(paths):
-        s = arc_length_m(points) * 1000.0
+        s = arc_length(points) * 1000.0
         # A bridge (merge.join_collinear) counts in the length; no image measured a width on it.
         seen = np.ones(max(len(points) - 1, 0), dtype=bool)
         if number == 0:
@@ -136,7 +137,7 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
     length, area = float(sum(lengths)), float(sum(areas))
     samples = np.concatenate(sampled)
     max_width = sustained_max(sampled, MAX_WIDTH_RUN_GSD * gsd_mm)
-    s_main = arc_length_m(crack.main) * 1000.0
+    s_main = arc_length(crack.main) * 1000.0
     middle = crack.main[int(np.searchsorted(s_main, s_main[-1] / 2.0))] if len(crack.main) else crack.main[0]
     # Width uncertainty (issue 19): the spread of the per-image widths about the polyline's, and the
     # method's error at this width in pixels as calibrated through the whole chain, in quadrature.

@@ -30,15 +30,11 @@ from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spannin
 from scipy.spatial import cKDTree
 
 from core.stats import mad_sigma
+from geometry.polylines import arc_length
 from projection.pieces import Piece
 
 GAP_CONE_DEG = 30.0
 """Half-angle of the forward cone across a short gap (``cluster_pieces``, ``CollinearRule.short_gap_m``)."""
-
-
-def arc_length_m(points: np.ndarray) -> np.ndarray:
-    """(n,) arc length along a polyline (n, 3) at each of its points, from 0 at the first."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
 
 
 @dataclass
@@ -58,7 +54,7 @@ class MergedCrack:
     @property
     def length_m(self) -> float:
         """Length along the main polyline and the branches (bridges included)."""
-        return float(sum(arc_length_m(points)[-1] for points in (self.main, *(b for b, _ in self.branches))))
+        return float(sum(arc_length(points)[-1] for points in (self.main, *(b for b, _ in self.branches))))
 
 
 def _groups(links: np.ndarray, count: int) -> list[list[int]]:
@@ -270,7 +266,7 @@ def _line_ends(main: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     The direction is the chord to the end from a third of the way along, so that a meander
     near the end does not turn it: only a long crack's ends take part in a long bridge.
     """
-    arc = arc_length_m(main)
+    arc = arc_length(main)
     if len(main) < 2 or arc[-1] <= 0:
         return []
     third = arc[-1] / 3.0
@@ -282,7 +278,7 @@ def _line_ends(main: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def _best_bridge(cracks: list[MergedCrack], rule: CollinearRule) -> tuple[int, int, int, int] | None:
     """(crack a, its end 0/1, crack b, its end 0/1) of the shortest admissible bridge, or None."""
-    lengths = [arc_length_m(c.main)[-1] for c in cracks]
+    lengths = [arc_length(c.main)[-1] for c in cracks]
     ends = [(i, e, point, out) for i, c in enumerate(cracks) for e, (point, out) in enumerate(_line_ends(c.main))]
     best, best_gap = None, np.inf
     for k, (a, end_a, point_a, out_a) in enumerate(ends):

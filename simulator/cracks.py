@@ -16,6 +16,7 @@ import numpy as np
 
 from flightplan.spec import BranchSpec, CrackSpec, MarkSpec
 from geometry.chart import Chart
+from geometry.polylines import arc_length
 from geometry.structures import FACES
 
 STEP_M = 0.001
@@ -78,7 +79,7 @@ def _meander(chart: Chart, c1: np.ndarray, c2: np.ndarray, amplitude_m: float,
     The displacement tapers to zero over the first and last 2 cm, so the tips stay put.
     """
     metric = _metric(chart, c1, c2)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(metric, axis=0), axis=1))])
+    s = arc_length(metric)
     weights = np.array(MEANDER_WAVELENGTHS_M) ** 0.7
     weights *= math.sqrt(2.0) / np.linalg.norm(weights)  # a sine's RMS is 1/sqrt(2)
     phases = rng.uniform(0.0, 2.0 * math.pi, len(weights))

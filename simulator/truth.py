@@ -16,15 +16,12 @@ import numpy as np
 from core.atomic import write_text_atomic
 from geometry.chart import Chart
 from geometry.optics import Intrinsics, Pose
+from geometry.polylines import arc_length
 from simulator.cracks import Crack, CrackPath
 
 CRACKS_SCHEMA = "towerscan.cracks/1"
 ORIENTATION_TOLERANCE_DEG = 30.0
 """A crack within this of the vertical (horizontal) direction on the surface is vertical (horizontal)."""
-
-
-def _arc_lengths(points: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
 
 
 def _orientation(chart: Chart, crack: Crack) -> str:
@@ -50,7 +47,7 @@ def crack_truth(chart: Chart, crack: Crack, images: list[str], gsd_mm: float) ->
     """One entry of ``cracks``: geometry, length and width statistics over the main path and branches."""
     lengths, areas, sampled = [], [], []
     for path in crack.paths:
-        s = _arc_lengths(chart.point(path.chart, path.c1, path.c2)) * 1000.0
+        s = arc_length(chart.point(path.chart, path.c1, path.c2)) * 1000.0
         w = path.widths_m * 1000.0
         lengths.append(s[-1])
         areas.append(np.sum(np.diff(s) * (w[1:] + w[:-1]) / 2.0))  # trapezoid rule for the integral of w ds
@@ -58,7 +55,7 @@ def crack_truth(chart: Chart, crack: Crack, images: list[str], gsd_mm: float) ->
     length, area = float(sum(lengths)), float(sum(areas))
     widths = np.concatenate(sampled)
     main = crack.main
-    s_main = _arc_lengths(chart.point(main.chart, main.c1, main.c2))
+    s_main = arc_length(chart.point(main.chart, main.c1, main.c2))
     middle = int(np.searchsorted(s_main, s_main[-1] / 2.0))
     max_width = float(max(path.widths_m.max() for path in crack.paths) * 1000.0)
     return {

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from core.errors import UserError
+from geometry.polylines import arc_length
 from geometry.specs import CylinderSpec
 from geometry.structures import round_point
 from projection.edits import apply_review_edits
 from projection.measure import crack_record
-from projection.merge import MergedCrack, arc_length_m
+from projection.merge import MergedCrack
 from reports.review import ReviewEdit, ReviewSpec
 from tests.contracts import assert_conforms
 
@@ -40,7 +41,7 @@ def _edits(*edits: dict) -> ReviewSpec:
 
 
 def _length_mm(points: list) -> float:
-    return float(arc_length_m(np.asarray(points))[-1] * 1000.0)
+    return float(arc_length(np.asarray(points))[-1] * 1000.0)
 
 
 def test_merge_joins_the_nearest_ends_across_a_bridge(tmp_path):
