@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from core.atomic import write_json_atomic
 from core.errors import UserError
 from core.models import Strict
-from geometry.polylines import arc_length
+from geometry.polylines import arc_length, resample
 from segmentation.io import read_gray
 from segmentation.model import fuse_for_inference, load_checkpoint, resolve_device
 from segmentation.segment import SegmentConfig, segment_image
@@ -46,6 +46,7 @@ from segmentation.skeleton import Segment
 from segmentation.tiling import GridGeometry
 from segmentation.widths import WidthPair
 from stereo.rig import Rig, RigCamera, read_rig
+from stereo.strands import GapRule, MeasuredPath, Strand, crack_strands
 
 CRACKS_SCHEMA = "towerscan.cracks/1"
 CRACKS_JSON = "cracks.json"
@@ -93,9 +94,13 @@ class PairOptions(Strict):
     smooth_window: Annotated[int, Field(ge=1)] = 7
     """Moving average along the skeleton before it is projected: an 8-connected pixel path zig-zags, and its
     length through the pixel centres is up to 8 % too long on a straight crack at 22.5°."""
-    max_width_run_px: Annotated[int, Field(ge=1)] = 10
-    """The max width is the largest median over this many consecutive skeleton points (as the projection's
-    ``sustained_max``: one bad profile does not set a crack's class)."""
+    max_width_run_gsd: Annotated[float, Field(gt=0)] = 10.0
+    """The max width is the largest median width over a stretch of crack this many ground pixels long (GSD:
+    the distance over the focal length, at the path's points), never one sample: the flight pipeline's rule
+    (``projection.measure.MAX_WIDTH_RUN_GSD``), for the same reason: ten pixels of crack are ten independent
+    profiles, so one outlier moves the median by at most one rank, whatever the distance."""
+    gaps: GapRule | None = GapRule()
+    """Skeleton pieces in line across a gap are one crack (:mod:`stereo.strands`); None: junctions only."""
     seed: int = 0
     """RANSAC's random seed: the same pair gives the same plane."""
 
@@ -298,43 +303,6 @@ def smooth_path(pixels: np.ndarray, window: int) -> np.ndarray:
     return (kernel_sum[index + reach + 1] - kernel_sum[index - reach]) / (2 * reach + 1)[:, None]
 
 
-def crack_groups(segments: list[Segment]) -> list[list[int]]:
-    """Segments that meet (an end within 2 px of another's end: they share a junction) as one crack each,
-    longest segment first (the crack's main path, the rest its branches)."""
-    parent = list(range(len(segments)))
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    ends = [np.array([s.pixels[0], s.pixels[-1]], dtype=float) for s in segments]
-    for i in range(len(segments)):
-        for j in range(i + 1, len(segments)):
-            if np.min(np.linalg.norm(ends[i][:, None] - ends[j][None], axis=2)) <= 2.0:
-                parent[root(i)] = root(j)
-    groups: dict[int, list[int]] = {}
-    for i in range(len(segments)):
-        groups.setdefault(root(i), []).append(i)
-    ordered = [sorted(g, key=lambda i: -segments[i].length_px) for g in groups.values()]
-    return sorted(ordered, key=lambda g: -sum(segments[i].length_px for i in g))
-
-
-@dataclass
-class MeasuredPath:
-    """One skeleton segment measured in 3-D."""
-
-    polyline_m: np.ndarray
-    widths_mm: np.ndarray
-    """At each polyline point, interpolated along the path from the width pairs."""
-    polyline_px: np.ndarray
-    """The smoothed skeleton in the left image, COLMAP's pixel convention."""
-    gsd_mm: np.ndarray
-    """mm per pixel at each point (depth over focal length)."""
-    has_widths: bool
-
-
 def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig: Rig,
                  options: PairOptions) -> MeasuredPath:
     """Project one segment's smoothed skeleton and its width pairs' edges onto the surface; widths at the
@@ -359,11 +327,24 @@ def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig
     return MeasuredPath(points, np.interp(arc, station[order], widths_mm[order]), path_px, gsd, True)
 
 
-def sustained_max(widths: np.ndarray, run: int) -> float:
-    """The largest median of ``run`` consecutive widths (the median of all where the path is shorter)."""
-    if len(widths) <= run:
-        return float(np.median(widths)) if len(widths) else 0.0
-    return float(np.median(np.lib.stride_tricks.sliding_window_view(widths, run), axis=1).max())
+RUN_SAMPLES = 20
+"""Width samples per run of :func:`sustained_max` (its resolution along the crack: a twentieth of the run)."""
+
+
+def sustained_max(arc_mm: np.ndarray, widths: np.ndarray, run_mm: float) -> float:
+    """The largest median width over any stretch ``run_mm`` long of a path whose widths (N) are at stations
+    ``arc_mm`` (N, increasing) along it; the median of all where the path is no longer than the run.
+
+    The widths are resampled evenly along the path first, so that a stretch's median weighs the crack by
+    length, not by how closely the skeleton's points lie (a diagonal step is 1.4 px)."""
+    if len(widths) == 0:
+        return 0.0
+    if arc_mm[-1] <= run_mm:
+        return float(np.median(widths))
+    _, even = resample(np.asarray(arc_mm, dtype=float)[:, None], widths, run_mm / RUN_SAMPLES)
+    spacing = arc_mm[-1] / (len(even) - 1)
+    window = min(len(even), math.ceil(run_mm / spacing - 1e-9) + 1)  # samples spanning the run, both ends in
+    return float(np.median(np.lib.stride_tricks.sliding_window_view(even, window), axis=1).max())
 
 
 def orientation(polyline_m: np.ndarray, branched: bool) -> str:
@@ -387,40 +368,47 @@ def grid_confidence(pixels: np.ndarray, probs: np.ndarray, geometry: GridGeometr
     return float(np.mean(probs[rows.astype(int), cols.astype(int)]))
 
 
-def crack_record(crack_id: str, paths: list[MeasuredPath], confidence: float, surface: Surface, left_name: str,
+def _path_record(strand: Strand) -> dict[str, list]:
+    """A strand's polyline (metres and left-image pixels) and widths, as ``cracks.json`` writes a path."""
+    return {"polyline_m": np.round(strand.polyline_m, 6).tolist(), "widths_mm": np.round(strand.widths_mm, 4).tolist(),
+            "polyline_px": np.round(strand.polyline_px, 2).tolist()}
+
+
+def crack_record(crack_id: str, strands: list[Strand], confidence: float, surface: Surface, left_name: str,
                  options: PairOptions) -> dict[str, Any]:
-    """One ``cracks.json`` entry from the crack's measured paths (main path first), as
+    """One ``cracks.json`` entry from the crack's strands (main path first), as
     :func:`projection.measure.crack_record` fills one, in the left camera's frame."""
-    main, branches = paths[0], paths[1:]
-    # Seed 000's length: the sum of the 3-D distances between consecutive skeleton points, over every path.
-    steps_mm = [np.linalg.norm(np.diff(p.polyline_m, axis=0), axis=1) * 1000.0 for p in paths]
-    length = float(sum(s.sum() for s in steps_mm))
-    measured = [(p, s) for p, s in zip(paths, steps_mm, strict=True) if p.has_widths]
-    areas = [float(np.sum(s * (p.widths_mm[1:] + p.widths_mm[:-1]) / 2.0)) for p, s in measured]
+    main, branches = strands[0], strands[1:]
+    pieces = [piece for strand in strands for piece in strand.pieces]
+    # Seed 000's length: the sum of the 3-D distances between consecutive skeleton points, over every path,
+    # and the bridges across the gaps where a crack's pieces are in line (as the flight pipeline counts them).
+    length = float(sum(strand.length_mm for strand in strands))
+    bridged = float(sum(strand.bridged_mm for strand in strands))
+    measured = [(p, arc_length(p.polyline_m) * 1000.0) for p in pieces if p.has_widths]
+    areas = [float(np.sum(np.diff(arc) * (p.widths_mm[1:] + p.widths_mm[:-1]) / 2.0)) for p, arc in measured]
     samples = np.concatenate([p.widths_mm for p, _ in measured]) if measured else np.zeros(1)
-    max_width = max((sustained_max(p.widths_mm, options.max_width_run_px) for p, _ in measured), default=0.0)
+    # Each piece on its own: no profile measured a bridge, and a run across one would join two stretches' widths.
+    max_width = max((sustained_max(arc, p.widths_mm, options.max_width_run_gsd * float(np.median(p.gsd_mm)))
+                     for p, arc in measured), default=0.0)
     middle = main.polyline_m[len(main.polyline_m) // 2]
-    gsd_mm = float(np.median(np.concatenate([p.gsd_mm for p in paths])))
+    gsd_mm = float(np.median(np.concatenate([p.gsd_mm for p in pieces])))
     # A width's error: its two edges' pixel error at this distance and the plane's own, relative (a plane off
     # by its residual scales every distance on it by residual / distance), in quadrature.
     uncertainty = math.hypot(math.sqrt(2.0) * EDGE_SIGMA_PX * gsd_mm,
                              max_width * surface.rms_mm / (surface.plane.distance_m * 1000.0))
     below = bool(max_width < gsd_mm)
+    widths_length = length - bridged
     return {
         "id": crack_id,
         "length_mm": round(length, 3),
         "max_width_mm": round(max_width, 4),
-        "mean_width_mm": round(sum(areas) / length, 4) if length > 0 and areas else round(max_width, 4),
+        "mean_width_mm": round(sum(areas) / widths_length, 4) if widths_length > 0 and areas else round(max_width, 4),
         "median_width_mm": round(float(np.median(samples)), 4),
         "p95_width_mm": round(float(np.percentile(samples, 95)), 4),
         "area_mm2": round(sum(areas), 3),
-        "polyline_m": np.round(main.polyline_m, 6).tolist(),
-        "widths_mm": np.round(main.widths_mm, 4).tolist(),
-        "polyline_px": np.round(main.polyline_px, 2).tolist(),
-        "branches": [{"polyline_m": np.round(p.polyline_m, 6).tolist(), "widths_mm": np.round(p.widths_mm, 4).tolist(),
-                      "polyline_px": np.round(p.polyline_px, 2).tolist()} for p in branches],
-        # Where the crack is, seen from the left camera: its middle's bearing right of the optical axis and its
-        # height above it (no structure is known to a pair; the contract's location needs these two).
+        "bridged_mm": round(bridged, 3),
+        **_path_record(main),
+        "branches": [_path_record(strand) for strand in branches],
         "location": {"azimuth_deg": round(math.degrees(math.atan2(middle[0], middle[2])), 4),
                      "height_m": round(float(-middle[1]), 5)},
         "orientation": orientation(main.polyline_m, bool(branches)),
@@ -430,7 +418,7 @@ def crack_record(crack_id: str, paths: list[MeasuredPath], confidence: float, su
         "below_resolution": below,
         **({"width_upper_bound_mm": round(gsd_mm, 4)} if below else {}),
         "gsd_mm": round(gsd_mm, 4),
-        "distance_m": round(float(np.median(np.concatenate([p.polyline_m[:, 2] for p in paths]))), 5),
+        "distance_m": round(float(np.median(np.concatenate([p.polyline_m[:, 2] for p in pieces]))), 5),
     }
 
 
@@ -472,11 +460,12 @@ def measure_pair(left: Path, right: Path, rig_path: Path, out_dir: Path, options
     probs, geometry, segments, pairs = _segment_left(left_gray, options.segment)
     t_segment = time.monotonic()
     cracks = []
-    for number, group in enumerate(crack_groups(segments), start=1):
-        paths = [measure_path(segments[i], pairs[i], surface, rig, options) for i in group]
-        confidence = (grid_confidence(np.concatenate([p.polyline_px for p in paths]), probs, geometry)
+    paths = [measure_path(segment, segment_pairs, surface, rig, options)
+             for segment, segment_pairs in zip(segments, pairs, strict=True)]
+    for number, strands in enumerate(crack_strands(segments, paths, options.gaps), start=1):
+        confidence = (grid_confidence(np.concatenate([s.polyline_px for s in strands]), probs, geometry)
                       if options.segment.mode == "cnn" else 1.0)
-        cracks.append(crack_record(f"C-{number:03d}", paths, confidence, surface, left.name, options))
+        cracks.append(crack_record(f"C-{number:03d}", strands, confidence, surface, left.name, options))
     plane = surface.plane
     document = {
         "schema": CRACKS_SCHEMA,

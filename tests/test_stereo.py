@@ -15,9 +15,20 @@ import pytest
 
 from cli.main import main
 from core.errors import UserError
+from segmentation.skeleton import Segment
 from stereo.calibration import board_pairs, parse_board
-from stereo.pair import PairOptions, Plane, Surface, central_projection, fit_surface, local_planes, measure_pair
+from stereo.pair import (
+    PairOptions,
+    Plane,
+    Surface,
+    central_projection,
+    fit_surface,
+    local_planes,
+    measure_pair,
+    sustained_max,
+)
 from stereo.rig import RIG_SCHEMA, Rig, RigCamera, read_rig
+from stereo.strands import GapRule, MeasuredPath, crack_strands
 from tests.fixtures import CONTRACTS
 from tests.rig_scenes import board_views, line_scene, true_rig
 
@@ -178,3 +189,44 @@ def test_pair_bad_inputs(measured: tuple, tmp_path: Path, capsys: pytest.Capture
         line = capsys.readouterr().err.strip()
         assert expected in line and "\n" not in line, line
     assert not (tmp_path / "out" / "cracks.json").exists()
+
+
+def test_max_width_is_a_sustained_stretch_not_a_spike() -> None:
+    """A run of 5 mm (10 GSD at 0.5 mm) on a 1-mm crack: one 5-mm sample and a 2-mm spot 2 mm long leave the
+    max at 1 mm; a 1.8-mm stretch 8 mm long sets it."""
+    arc = np.concatenate([[0.0], np.cumsum(np.tile([0.5, 0.7], 40))])  # straight and diagonal skeleton steps
+    widths = np.ones(len(arc))
+    widths[20] = 5.0
+    widths[(arc > 30.0) & (arc < 32.0)] = 2.0
+    assert sustained_max(arc, widths, 5.0) == pytest.approx(1.0)
+    widths[(arc > 10.0) & (arc < 18.0)] = 1.8
+    assert sustained_max(arc, widths, 5.0) == pytest.approx(1.8)
+    assert sustained_max(arc[:5], widths[:5], 5.0) == pytest.approx(1.0)  # shorter than the run: its median
+
+
+def straight_piece(start_px: tuple[float, float], end_px: tuple[float, float]) -> tuple[Segment, MeasuredPath]:
+    """A skeleton segment from ``start_px`` to ``end_px`` (x, y) with free ends, measured on a plane 1 m away at
+    1 mm a pixel, 0.5 mm wide."""
+    count = int(np.hypot(end_px[0] - start_px[0], end_px[1] - start_px[1])) + 1
+    xy = np.linspace(start_px, end_px, count)
+    segment = Segment(np.round(xy[:, ::-1]).astype(int), True, True)
+    polyline_m = np.column_stack([xy / 1000.0, np.ones(count)])
+    return segment, MeasuredPath(polyline_m, np.full(count, 0.5), xy, np.ones(count), True)
+
+
+def test_pieces_in_line_across_a_gap_are_one_crack() -> None:
+    """Three pieces of one crack with gaps of 30 and 20 px, the middle one drawn backwards, and a parallel crack
+    40 px beside them: one crack of three pieces whose length counts the bridges, and the parallel one apart."""
+    pieces = [straight_piece((0, 0), (100, 10)), straight_piece((230, 23), (130, 13)),
+              straight_piece((250, 25), (400, 40)), straight_piece((0, 40), (200, 60))]
+    segments, paths = [s for s, _ in pieces], [p for _, p in pieces]
+    cracks = crack_strands(segments, paths, GapRule())
+    assert len(cracks) == 2
+    crack = cracks[0]
+    assert len(crack) == 1 and len(crack[0].pieces) == 3
+    assert crack[0].bridged_mm == pytest.approx(math.hypot(30, 3) + math.hypot(20, 2), rel=1e-6)
+    assert crack[0].length_mm == pytest.approx(math.hypot(400, 40), rel=1e-6)
+    assert np.all(np.diff(crack[0].polyline_px[:, 0]) > 0)  # chained in order, the middle piece turned round
+    assert len(cracks[1][0].pieces) == 1
+    assert len(crack_strands(segments, paths, None)) == 4  # junctions only
+    assert len(crack_strands(segments, paths, GapRule(gap_gsd=15.0))) == 4  # gaps longer than the rule
