@@ -192,16 +192,18 @@ def test_pair_bad_inputs(measured: tuple, tmp_path: Path, capsys: pytest.Capture
 
 
 def test_max_width_is_a_sustained_stretch_not_a_spike() -> None:
-    """A run of 5 mm (10 GSD at 0.5 mm) on a 1-mm crack: one 5-mm sample and a 2-mm spot 2 mm long leave the
-    max at 1 mm; a 1.8-mm stretch 8 mm long sets it."""
+    """A run of 5 mm (10 GSD at 0.5 mm) on a 1-mm crack: one 5-mm sample and a 2-mm spot 3.5 mm long (70 % of
+    the run) leave the max at 1 mm; a 1.8-mm stretch 8 mm long sets it, one 0.5-mm dropout in it or not."""
     arc = np.concatenate([[0.0], np.cumsum(np.tile([0.5, 0.7], 40))])  # straight and diagonal skeleton steps
     widths = np.ones(len(arc))
     widths[20] = 5.0
-    widths[(arc > 30.0) & (arc < 32.0)] = 2.0
-    assert sustained_max(arc, widths, 5.0) == pytest.approx(1.0)
+    widths[(arc > 30.0) & (arc < 33.5)] = 2.0
+    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.0)
     widths[(arc > 10.0) & (arc < 18.0)] = 1.8
-    assert sustained_max(arc, widths, 5.0) == pytest.approx(1.8)
-    assert sustained_max(arc[:5], widths[:5], 5.0) == pytest.approx(1.0)  # shorter than the run: its median
+    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
+    widths[np.argmin(np.abs(arc - 14.0))] = 0.5
+    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
+    assert sustained_max(arc[:5], widths[:5], 5.0, held=0.8) == pytest.approx(1.0)  # shorter than the run
 
 
 def straight_piece(start_px: tuple[float, float], end_px: tuple[float, float]) -> tuple[Segment, MeasuredPath]:
