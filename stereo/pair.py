@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -169,10 +171,9 @@ def sift_matches(left: np.ndarray, right: np.ndarray, options: PairOptions) -> t
     sift = cv2.SIFT_create(nfeatures=options.max_features)
     found = []
     for gray in (left, right):
+        if options.match_scale < 1:  # scaled first: a quarter of the pixels to convert
+            gray = cv2.resize(gray, None, fx=options.match_scale, fy=options.match_scale, interpolation=cv2.INTER_AREA)
         image = np.clip(gray * 255.0, 0, 255).astype(np.uint8)
-        if options.match_scale < 1:
-            image = cv2.resize(image, None, fx=options.match_scale, fy=options.match_scale,
-                               interpolation=cv2.INTER_AREA)
         if options.equalise:
             image = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(image)
         found.append(sift.detectAndCompute(image, None))
@@ -263,26 +264,48 @@ def fit_surface(points: np.ndarray, pixels: np.ndarray, rig: Rig, options: PairO
     return Surface(plane, points, pixels, inliers, thresholds)
 
 
+def _fit_sets(points: np.ndarray, sets: np.ndarray, members: np.ndarray, count: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares planes of ``count`` sets of points at once, set ``k`` being ``points[members[sets == k]]``:
+    (normals (count, 3), distances (count,), sizes (count,)), each normal the eigenvector of its set's covariance
+    with the smallest eigenvalue (the smallest singular vector of :meth:`Plane.fit`), turned to face the camera.
+    Sets of fewer than three points get a zero normal."""
+    origin = points.mean(axis=0)  # centred, so that the covariance's sums do not cancel at a metre's distance
+    chosen = points[members] - origin
+    sizes = np.bincount(sets, minlength=count).astype(float)
+    safe = np.maximum(sizes, 1.0)
+    centroid = np.stack([np.bincount(sets, chosen[:, i], count) for i in range(3)], axis=1) / safe[:, None]
+    moments = np.empty((count, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            moments[:, i, j] = moments[:, j, i] = np.bincount(sets, chosen[:, i] * chosen[:, j], count) / safe
+    covariance = moments - centroid[:, :, None] * centroid[:, None, :]
+    normals = np.linalg.eigh(covariance)[1][:, :, 0]
+    normals[sizes < 3] = 0.0
+    distances = np.einsum("ij,ij->i", normals, centroid + origin)
+    flip = distances < 0
+    normals[flip], distances[flip] = -normals[flip], -distances[flip]
+    return normals, distances, sizes
+
+
 def local_planes(surface: Surface, ideal_px: np.ndarray, rig: Rig, options: PairOptions) -> list[Plane]:
     """The plane to project each undistorted left pixel (N, 2) onto: the least-squares plane of the matches
     within ``local_radius`` of it (one pass rejecting those off it by more than their inlier distance, then
-    refitted), or the global plane where fewer than ``min_local_matches`` remain."""
+    refitted), or the global plane where fewer than ``min_local_matches`` remain. All the pixels' planes are
+    fitted at once (a 5-MP crack's 2000 skeleton points one by one took 0.7 s)."""
     if not options.local_planes or len(ideal_px) == 0:
         return [surface.plane] * len(ideal_px)
     # A radius of ``local_radius`` times the distance is ``local_radius`` times the focal length in pixels.
     radius_px = options.local_radius * float(rig.left.matrix[0, 0])
-    tree = cKDTree(surface.pixels)
-    planes = []
-    for neighbours in tree.query_ball_point(ideal_px, radius_px):
-        plane = surface.plane
-        if len(neighbours) >= options.min_local_matches:
-            near = np.asarray(neighbours)
-            local = Plane.fit(surface.points[near])
-            kept = near[local.residuals(surface.points[near]) < surface.thresholds_m[near]]
-            if len(kept) >= options.min_local_matches:
-                plane = Plane.fit(surface.points[kept])
-        planes.append(plane)
-    return planes
+    near = cKDTree(ideal_px).sparse_distance_matrix(cKDTree(surface.pixels), radius_px, output_type="ndarray")
+    sets, members = near["i"].astype(int), near["j"].astype(int)
+    enough = np.bincount(sets, minlength=len(ideal_px)) >= options.min_local_matches
+    normals, distances, _ = _fit_sets(surface.points, sets, members, len(ideal_px))
+    residuals = np.abs(np.einsum("ij,ij->i", surface.points[members], normals[sets]) - distances[sets])
+    kept = residuals < surface.thresholds_m[members]
+    normals, distances, sizes = _fit_sets(surface.points, sets[kept], members[kept], len(ideal_px))
+    local = enough & (sizes >= options.min_local_matches)
+    return [Plane(normals[k], float(distances[k])) if local[k] else surface.plane for k in range(len(ideal_px))]
 
 
 def central_projection(ideal_px: np.ndarray, camera: RigCamera, planes: list[Plane]) -> np.ndarray:
@@ -442,6 +465,25 @@ def _segment_left(gray: np.ndarray, config: SegmentConfig) -> tuple[np.ndarray, 
     return probs, geometry, segments, pairs
 
 
+def pair_surface(left: Path, right: Path, left_gray: np.ndarray, right_gray: np.ndarray, rig: Rig,
+                 options: PairOptions) -> tuple[Surface, int]:
+    """The surface of the pair ``left``, ``right`` (files, for the messages; their gray pixels): (the surface,
+    how many SIFT matches passed the ratio test). No overlap (fewer than ``min_matches`` triangulated matches)
+    or fewer than three matches on one plane is a UserError."""
+    left_px, right_px = sift_matches(left_gray, right_gray, options)
+    points, ideal_left = triangulate(left_px, right_px, rig, options.max_reprojection_px)
+    if len(points) < options.min_matches:
+        raise UserError(f"{left.name} and {right.name} do not overlap: {len(points)} matches triangulate "
+                        f"({len(left_px)} passed the ratio test); need at least {options.min_matches}")
+    return fit_surface(points, ideal_left, rig, options), len(left_px)
+
+
+def _timed(function: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    """``function(*args)`` and its wall time in seconds."""
+    started = time.monotonic()
+    return function(*args), time.monotonic() - started
+
+
 def measure_pair(left: Path, right: Path, rig_path: Path, out_dir: Path, options: PairOptions | None = None) -> Path:
     """Measure the cracks of the pair (LEFT, RIGHT) with the rig of ``rig_path``; writes and returns
     ``out_dir/cracks.json``.
@@ -457,16 +499,15 @@ def measure_pair(left: Path, right: Path, rig_path: Path, out_dir: Path, options
     left_gray = _read_pair_image(left, rig, rig_path)
     right_gray = _read_pair_image(right, rig, rig_path)
     t_read = time.monotonic()
-    left_px, right_px = sift_matches(left_gray, right_gray, options)
-    points, ideal_left = triangulate(left_px, right_px, rig, options.max_reprojection_px)
-    if len(points) < options.min_matches:
-        raise UserError(f"{left.name} and {right.name} do not overlap: {len(points)} matches triangulate "
-                        f"({len(left_px)} passed the ratio test); need at least {options.min_matches}")
-    surface = fit_surface(points, ideal_left, rig, options)
-    t_surface = time.monotonic()
-    # The network runs last: a pair that does not overlap is refused in a second, not after the segmentation.
-    probs, geometry, segments, pairs = _segment_left(left_gray, options.segment)
-    t_segment = time.monotonic()
+    # The surface (SIFT, triangulation, planes: one core) runs beside the left image's segmentation (the
+    # network's threads, then the refinement's one): on two cores the first hides in the second. A pair that
+    # does not overlap is refused when both are done.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        surface_job = pool.submit(_timed, pair_surface, left, right, left_gray, right_gray, rig, options)
+        probs, geometry, segments, pairs = _segment_left(left_gray, options.segment)
+        t_segment = time.monotonic()
+        (surface, ratio_matches), surface_s = surface_job.result()
+    cracks = []
     cracks = []
     paths = [measure_path(segment, segment_pairs, surface, rig, options)
              for segment, segment_pairs in zip(segments, pairs, strict=True)]
@@ -489,13 +530,13 @@ def measure_pair(left: Path, right: Path, rig_path: Path, out_dir: Path, options
             "tilt_deg": round(math.degrees(math.acos(min(1.0, abs(float(plane.normal[2]))))), 3),
             "rms_mm": round(surface.rms_mm, 4),
             "inliers": int(surface.inliers.sum()),
-            "matches": int(len(points)),
-            "ratio_matches": int(len(left_px)),
+            "matches": int(len(surface.points)),
+            "ratio_matches": ratio_matches,
             "local_planes": options.local_planes,
         },
         "cracks": cracks,
-        "timings_s": {"read": round(t_read - started, 3), "surface": round(t_surface - t_read, 3),
-                      "segmentation": round(t_segment - t_surface, 3),
-                      "total": round(time.monotonic() - started, 3)},
+        # The surface's time overlaps the segmentation's (they run at once): the total is not their sum.
+        "timings_s": {"read": round(t_read - started, 3), "surface": round(surface_s, 3),
+                      "segmentation": round(t_segment - t_read, 3), "total": round(time.monotonic() - started, 3)},
     }
     return write_json_atomic(Path(out_dir) / CRACKS_JSON, document)

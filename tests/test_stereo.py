@@ -146,7 +146,14 @@ def test_local_planes_follow_a_curved_surface() -> None:
     surface = Surface(global_plane, points, pixels, np.ones(len(points), bool), thresholds)
     query = np.stack([np.linspace(250, 750, 50), np.full(50, 500.0)], axis=1)
     options = PairOptions(min_local_matches=12)
-    projected = central_projection(query, rig.left, local_planes(surface, query, rig, options))
+    planes = local_planes(surface, query, rig, options)
+    # All fitted at once, each is the plane Plane.fit gives the matches near its pixel (those on it, refitted).
+    near = np.linalg.norm(pixels - query[10], axis=1) <= options.local_radius * 1000.0
+    by_hand = Plane.fit(points[near])
+    by_hand = Plane.fit(points[near & (by_hand.residuals(points) < thresholds)])
+    assert np.allclose(planes[10].normal, by_hand.normal, atol=1e-9)
+    assert planes[10].distance_m == pytest.approx(by_hand.distance_m, abs=1e-9)
+    projected = central_projection(query, rig.left, planes)
     off_surface = np.abs(np.hypot(projected[:, 0], projected[:, 2] - axis_z) - radius)
     assert off_surface.max() < 0.0015
     flat = central_projection(query, rig.left, [global_plane] * len(query))
