@@ -1,7 +1,7 @@
 """Benchmark: the binocular rig (issue 23) over distance, tilt to the surface and baseline, against the truth.
 
 usage: python tests/benchmarks/bench_rig.py [--scene workflows/scenes/rig_wall.yaml] [--scale 0.5] [--seed S]
-       [--scene-cracks] [--only NAME,NAME...] [--diagnose] [-w WORK] [--json OUT.json]
+       [--scene-cracks] [--only NAME,NAME...] [--diagnose] [--pair-repeats N] [-w WORK] [--json OUT.json]
 
 One axis at a time round the centre (1 m, 15°, 0.2 m): distance 0.5 / 2 / 3 m, tilt 0 / 30 / 40°,
 baseline 0.1 / 0.4 m, nine configurations. The toe-in follows the baseline so that the axes
@@ -21,6 +21,9 @@ in this process through the CLI, and ``cracks.json`` is scored against ``ground_
 - plane: the measured plane's distance from the left optical centre against the true one's;
 - calibration: the RMS reprojection error and the baseline against the true rig's.
 
+``--pair-repeats N`` runs each pair N times and reports the best of its ``timings_s.total`` (the rest in
+``pair_s_runs``): on shared cores one run's time is mostly what else runs beside it.
+
 ``--diagnose`` adds, per configuration, where the segmentation loses the true crack: the share of
 the true centreline (projected with the true rig, in bins of true width in pixels) within 2 px of
 the CNN's area of interest, of Otsu's raw mask, of the pixel-filtered mask, of the final mask and
@@ -28,6 +31,8 @@ of the skeleton the lengths are measured on.
 
 Cost on 2 shared cores (2026-12-22): ``--scale 0.5`` (1296 x 972 px, GSD 0.71 mm at 1 m) about 35 s a
 configuration, 5.3 min for the nine; ``--scale 1`` (the 5-MP camera, 0.36 mm) about 68 s, 10 min for the nine.
+On 2026-12-25, beside two other jobs at a load of 5 to 6: 218 s for the nine at 0.5, 408 s for three at 1 with
+``--pair-repeats 3``.
 
 The full SfM route on the same scene (a mission of ``towerscan demo``) is not run here: it
 simulates and reconstructs tens of images per configuration, far past this benchmark's budget.
@@ -364,7 +369,7 @@ def diagnose(data: Path, truth: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_config(config: RigConfig, base: dict[str, Any], layout: list[dict[str, Any]] | None, seed: int,
-               scale: float, work: Path, diagnosis: bool) -> dict[str, Any]:
+               scale: float, work: Path, diagnosis: bool, pair_repeats: int = 1) -> dict[str, Any]:
     """Simulate, calibrate, measure and score one configuration in ``work/<name>``."""
     folder = work / config.name
     folder.mkdir(parents=True, exist_ok=True)
@@ -382,17 +387,23 @@ def run_config(config: RigConfig, base: dict[str, Any], layout: list[dict[str, A
                   "--square-mm", str(board["square_mm"]), "-o", str(calibrated)]) != 0:
         return {"config": asdict(config), "error": "calibrate-rig failed"}
     calibrated_at = time.perf_counter()
-    if towerscan(["pair", str(data / "left" / "pair_000.jpg"), str(data / "right" / "pair_000.jpg"),
-                  "--rig", str(calibrated), "-o", str(out)]) != 0:
+    pair_args = ["pair", str(data / "left" / "pair_000.jpg"), str(data / "right" / "pair_000.jpg"),
+                 "--rig", str(calibrated), "-o", str(out)]
+    if towerscan(pair_args) != 0:
         return {"config": asdict(config), "error": "pair failed"}
     paired = time.perf_counter()
     truth = json.loads((data / "ground_truth.json").read_text())
     measured = json.loads((out / "cracks.json").read_text())
+    # Best of ``pair_repeats`` (the same pair again): on shared cores one run's time is mostly its neighbours'.
+    pair_runs = [measured["timings_s"]["total"]]
+    for _ in range(pair_repeats - 1):
+        towerscan(pair_args)
+        pair_runs.append(json.loads((out / "cracks.json").read_text())["timings_s"]["total"])
     row = {"config": {**asdict(config), "toe_in_deg": config.toe_in_deg}, **score(truth, measured),
            "calibration": calibration_score(calibrated, data / "rig.yaml"),
            "wall_s": {"simulate": round(simulated - started, 2), "calibrate": round(calibrated_at - simulated, 2),
                       "pair_with_pdf": round(paired - calibrated_at, 2)},
-           "image_size": truth["image_size"]}
+           "image_size": truth["image_size"], "pair_s": min(pair_runs), "pair_s_runs": pair_runs}
     if diagnosis:
         row["diagnosis"] = diagnose(data, truth)
     return row
@@ -446,6 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene-cracks", action="store_true", help="the scene's own cracks, not a drawn layout")
     parser.add_argument("--only", default="", help="configuration names separated by commas")
     parser.add_argument("--diagnose", action="store_true", help="where the segmentation loses the true cracks")
+    parser.add_argument("--pair-repeats", type=int, default=1, help="run each pair this many times, report the best")
     parser.add_argument("-w", "--work", type=Path, default=None, help="keep the data here (default: a temp dir)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
@@ -462,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_rig_") as scratch:
         work = args.work or Path(scratch)
         for config in configs:
-            row = run_config(config, base, layout, seed, args.scale, work, args.diagnose)
+            row = run_config(config, base, layout, seed, args.scale, work, args.diagnose, args.pair_repeats)
             rows.append(row)
             print(f"{config.name}: done at {time.perf_counter() - started:.0f} s", flush=True)
     total = time.perf_counter() - started
