@@ -68,6 +68,7 @@ class Strand:
     pieces: list[MeasuredPath]
 
     def _joined(self, field: str) -> np.ndarray:
+        """One of the pieces' per-point arrays, end to end."""
         return np.concatenate([getattr(piece, field) for piece in self.pieces])
 
     @property
@@ -77,10 +78,12 @@ class Strand:
 
     @property
     def widths_mm(self) -> np.ndarray:
+        """The pieces' widths at their points, end to end (none on a bridge: it is a step, not a point)."""
         return self._joined("widths_mm")
 
     @property
     def polyline_px(self) -> np.ndarray:
+        """The pieces' skeletons in the left image, end to end."""
         return self._joined("polyline_px")
 
     @property
@@ -102,12 +105,14 @@ class _Groups:
         self.parent = list(range(count))
 
     def root(self, i: int) -> int:
+        """The representative of ``i``'s group (paths halved on the way)."""
         while self.parent[i] != i:
             self.parent[i] = self.parent[self.parent[i]]
             i = self.parent[i]
         return i
 
     def join(self, i: int, j: int) -> None:
+        """Put the groups of ``i`` and ``j`` together."""
         self.parent[self.root(i)] = self.root(j)
 
 
