@@ -16,7 +16,9 @@ The method of seed 000 ("binocular vision-based crack measurement"), on this pro
    intersection of the viewing ray with the crack plane, re-derived: its equations were lost in extraction);
 5. length = cumulative 3-D distance along the skeleton, width = 3-D distance between a pair's two edge points
    (seed 000), written as ``cracks.json`` (``towerscan.cracks/1``, ``frame: "camera"``: the left camera's
-   frame, metres, x right, y down, z forward).
+   frame, metres, x right, y down, z forward); skeleton pieces that meet at a junction, or face each other
+   across a gap the segmentation left, are one crack (:mod:`stereo.strands`), and its max width is that of
+   its widest stretch of 10 GSD (:func:`sustained_max`).
 
 Pixel conventions: features use COLMAP's (pixel centre at +0.5), OpenCV's calibration its own (centre at
 integer coordinates); skeleton and edge points are shifted by −0.5 before they are undistorted.
