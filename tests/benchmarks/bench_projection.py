@@ -14,7 +14,7 @@ consecutive images overlap 60 % or more (the plan's achieved overlaps); time at 
 Ids: the default mode is rerun with the features of one image removed (the middle one of those with cracks,
 in flight order), the first run's ``cracks.json`` as the replaced file; every true crack found by both runs
 must carry the same id. With ``--second-demo WORK2``, a second inspection of the demo's scene is simulated and
-run in WORK2 (unless it is there already) with crack C grown 20 % in length at its upper end, and projected with
+run in WORK2 (unless it is there already) with crack C grown 20 % in length at its wider end, and projected with
 the first WORK's cracks as the previous inspection: every true crack found in both keeps its id, and the
 report's comparison (``reports.compare``) must call C grown and the others unchanged.
 """
@@ -128,12 +128,22 @@ def ids_after_one_image_removed(work: Path, scratch: Path, mode: str) -> dict[st
 
 
 def grown_scene(scene: Path, crack_id: str, growth: float, out: Path) -> Path:
-    """The demo's scene with crack ``crack_id`` longer by ``growth`` of its length, its last segment extended
-    (surface coordinates: azimuth degrees and height metres on the scene's cylinder)."""
+    """The demo's scene with crack ``crack_id`` longer by ``growth`` of its length at its wider end, its end
+    segment extended at the end's width (surface coordinates: azimuth degrees and height metres on the scene's
+    cylinder). The wider end: the demo's C tapers from 1.5 to 0.4 mm, and a 0.4 mm tip at its 0.96 mm GSD is
+    found over only part of its length (+27 of 124 mm when grown there), which measures the segmentation's
+    resolution, not whether the comparison sees growth."""
     document = yaml.safe_load(scene.read_text())
     radius = float(document["structure"].get("base_radius_m") or document["structure"]["radius_m"])
     crack = next(c for c in document["cracks"] if str(c["id"]) == crack_id)
     points = [[float(a), float(h)] for a, h in crack["points"]]
+    widths = crack.get("width_mm")
+    widths = [float(w) for w in widths] if isinstance(widths, list) else None
+    if widths is not None and widths[0] > widths[-1]:  # grow at the start: reverse, extend, reverse back
+        points, widths = points[::-1], widths[::-1]
+        reverse = True
+    else:
+        reverse = False
 
     def metres(p: list[float], q: list[float]) -> float:
         return math.hypot(math.radians(q[0] - p[0]) * radius, q[1] - p[1])
@@ -142,9 +152,13 @@ def grown_scene(scene: Path, crack_id: str, growth: float, out: Path) -> Path:
     last, before = points[-1], points[-2]
     stretch = growth * length / metres(before, last)
     points.append([last[0] + stretch * (last[0] - before[0]), last[1] + stretch * (last[1] - before[1])])
+    if widths is not None:
+        widths.append(widths[-1])
+    if reverse:
+        points, widths = points[::-1], widths[::-1]
     crack["points"] = points
-    if isinstance(crack.get("width_mm"), list):
-        crack["width_mm"] = [*crack["width_mm"], crack["width_mm"][-1]]
+    if widths is not None:
+        crack["width_mm"] = widths
     out.write_text(yaml.safe_dump(document, sort_keys=False))
     return out
 
