@@ -333,6 +333,16 @@ def smooth_path(pixels: np.ndarray, window: int) -> np.ndarray:
     return (kernel_sum[index + reach + 1] - kernel_sum[index - reach]) / (2 * reach + 1)[:, None]
 
 
+def unit_tangents(points: np.ndarray) -> np.ndarray:
+    """Unit tangents (N, 3) of a polyline (N, 3) by central differences (one-sided at the ends); zero where it
+    has no length."""
+    if len(points) < 2:
+        return np.zeros_like(points, dtype=float)
+    gradient = np.gradient(points, axis=0)
+    norms = np.linalg.norm(gradient, axis=1, keepdims=True)
+    return np.divide(gradient, norms, out=np.zeros_like(gradient), where=norms > 0)
+
+
 def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig: Rig,
                  options: PairOptions) -> MeasuredPath:
     """Project one segment's smoothed skeleton and its width pairs' edges onto the surface; widths at the
@@ -350,9 +360,16 @@ def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig
     centre_planes = local_planes(surface, ideal_centres, rig, options)
     edge_points = central_projection(ideal_pixels(edges + COLMAP_TO_OPENCV_PX, rig.left), rig.left,
                                      [plane for plane in centre_planes for _ in range(2)])
-    widths_mm = np.linalg.norm(edge_points[0::2] - edge_points[1::2], axis=1) * 1000.0
     # Each pair sits on a skeleton pixel: its station along the path is that of the nearest skeleton point.
-    station = arc[cKDTree(path_px).query(centres)[1]]
+    nearest = cKDTree(path_px).query(centres)[1]
+    station = arc[nearest]
+    # A profile runs along the normal to the skeleton in the image, which on a surface at an angle to the image
+    # (or where the profile's own tangent is off) is not the crack's normal on the surface: the width is the
+    # part of the edge-to-edge step across the crack's 3-D tangent there (seed 000 takes the whole step).
+    step = edge_points[0::2] - edge_points[1::2]
+    tangent = unit_tangents(points)[nearest]
+    step -= np.einsum("ij,ij->i", step, tangent)[:, None] * tangent
+    widths_mm = np.linalg.norm(step, axis=1) * 1000.0
     order = np.argsort(station, kind="stable")
     return MeasuredPath(points, np.interp(arc, station[order], widths_mm[order]), path_px, gsd, True)
 

@@ -16,6 +16,7 @@ import pytest
 from cli.main import main
 from core.errors import UserError
 from segmentation.skeleton import Segment
+from segmentation.widths import WidthPair
 from stereo.calibration import board_pairs, parse_board
 from stereo.pair import (
     PairOptions,
@@ -25,6 +26,7 @@ from stereo.pair import (
     fit_surface,
     local_planes,
     measure_pair,
+    measure_path,
     sustained_max,
 )
 from stereo.rig import RIG_SCHEMA, Rig, RigCamera, read_rig
@@ -239,3 +241,19 @@ def test_pieces_in_line_across_a_gap_are_one_crack() -> None:
     assert len(cracks[1][0].pieces) == 1
     assert len(crack_strands(segments, paths, None)) == 4  # junctions only
     assert len(crack_strands(segments, paths, GapRule(gap_gsd=15.0))) == 4  # gaps longer than the rule
+
+
+def test_width_is_across_the_crack_not_along_an_oblique_profile() -> None:
+    """A vertical crack 2 px wide on a plane 1 m away (1 mm a pixel), its profiles 30° off its normal: the
+    edge-to-edge step is 2.31 mm, the width across the crack 2 mm."""
+    rig = plain_rig(1000.0)
+    rows = np.arange(100, 400)
+    segment = Segment(np.column_stack([rows, np.full(len(rows), 499)]), True, True)
+    skew = math.tan(math.radians(30.0))
+    pairs = [WidthPair((499.5, row + 0.5), ((498.5, row + 0.5 - skew), (500.5, row + 0.5 + skew)), 2.31, True)
+             for row in rows[::5]]
+    plane = Plane(np.array([0.0, 0.0, 1.0]), 1.0)
+    surface = Surface(plane, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0))
+    path = measure_path(segment, pairs, surface, rig, PairOptions(local_planes=False))
+    assert np.allclose(path.widths_mm, 2.0, atol=1e-6)
+    assert path.length_mm == pytest.approx(299.0, rel=1e-6)
