@@ -6,8 +6,8 @@ The cone is blunted by a link distance, because across a gap of a few pixels a s
 pixel or two (a meander, a tangent fitted to a short piece) is tens of degrees; parallel cracks side by
 side stay apart, their ends off each other's cone by about their spacing.
 
-``cone_distance`` is the rule ``projection.merge`` applies to placed pieces (its own copy there, which
-this module can replace: the layers let projection import geometry).
+The rule ``projection.merge`` applies to the pieces placed on the mesh and ``stereo.strands`` to a pair's
+skeleton pieces.
 """
 
 from __future__ import annotations

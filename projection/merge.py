@@ -30,6 +30,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spannin
 from scipy.spatial import cKDTree
 
 from core.stats import mad_sigma
+from geometry.gaps import end_tangent, facing
 from geometry.polylines import arc_length
 from projection.pieces import Piece
 
@@ -74,35 +75,12 @@ def _piece_ends(piece: Piece, reach_m: float) -> list[tuple[np.ndarray, np.ndarr
     away from them.
     """
     points = piece.points
-    if len(points) < 2:
-        return []
     ends = []
-    for end in (points[0], points[-1]):
-        near = points[np.linalg.norm(points - end, axis=1) <= reach_m]
-        outward = end - near.mean(axis=0)
-        if not np.linalg.norm(outward) > 0:
-            continue
-        tangent = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)[2][0] if len(near) >= 3 else outward
-        tangent = tangent / np.linalg.norm(tangent)
-        ends.append((end, tangent if np.dot(tangent, outward) >= 0 else -tangent))
+    for at_start in (True, False):
+        tangent = end_tangent(points, at_start, reach_m)
+        if tangent is not None:
+            ends.append((points[0] if at_start else points[-1], tangent))
     return ends
-
-
-def cone_distance(offset: np.ndarray, axis: np.ndarray, half_angle_deg: float) -> float:
-    """Distance from the point ``offset`` (relative to the apex) to the solid cone about unit ``axis``.
-
-    0 inside the cone; else the distance to its surface, or to its apex for a point behind it.
-    In the plane of the axis and the point (along a, across l) the cone's edge is the ray at
-    the half angle t, so the distance is l cos t - a sin t where that ray's foot is past the apex.
-    """
-    t = np.radians(half_angle_deg)
-    along = float(np.dot(offset, axis))
-    lateral = float(np.sqrt(max(float(np.dot(offset, offset)) - along * along, 0.0)))
-    if lateral * np.cos(t) <= along * np.sin(t):
-        return 0.0
-    if along * np.cos(t) + lateral * np.sin(t) <= 0.0:
-        return float(np.linalg.norm(offset))
-    return lateral * float(np.cos(t)) - along * float(np.sin(t))
 
 
 def _gap_links(groups: list[list[int]], pieces: list[Piece], gap_m: float, link_m: float,
@@ -133,9 +111,7 @@ def _gap_links(groups: list[list[int]], pieces: list[Piece], gap_m: float, link_
         (group_a, end_a, out_a), (group_b, end_b, out_b) = ends[a], ends[b]
         if group_a == group_b or (min(group_a, group_b), max(group_a, group_b)) in links:
             continue
-        gap = end_b - end_a
-        if (cone_distance(gap, out_a, max_angle_deg) <= link_m
-                and cone_distance(-gap, out_b, max_angle_deg) <= link_m):
+        if facing(end_a, out_a, end_b, out_b, max_angle_deg, link_m):
             links.add((min(group_a, group_b), max(group_a, group_b)))
     return np.array(sorted(links), dtype=int).reshape(-1, 2)
 
@@ -290,8 +266,7 @@ def _best_bridge(cracks: list[MergedCrack], rule: CollinearRule) -> tuple[int, i
                     or (not short and length > rule.gap_ratio * min(lengths[a], lengths[b]))):
                 continue
             angle = rule.short_angle_deg if short else rule.max_angle_deg
-            if (cone_distance(gap, out_a, angle) <= rule.link_m
-                    and cone_distance(-gap, out_b, angle) <= rule.link_m):
+            if facing(point_a, out_a, point_b, out_b, angle, rule.link_m):
                 best, best_gap = (a, end_a, b, end_b), length
     return best
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from geometry.gaps import cone_distance
 from projection.joints import JointFilter, is_joint
 from projection.measure import (
     EDGE_FLOOR_PX,
@@ -21,7 +22,7 @@ from projection.measure import (
     crack_record,
     resolution_floor_px,
 )
-from projection.merge import CollinearRule, MergedCrack, cluster_pieces, cone_distance, join_collinear, merge_pieces
+from projection.merge import CollinearRule, MergedCrack, cluster_pieces, join_collinear, merge_pieces
 from projection.pieces import Piece, PlacedPoints
 from projection.stage import ProjectionOptions, _merge
 
