@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -150,9 +150,10 @@ class Links:
     """``overlap_pairs``, ``homography_pairs``, ``mesh_pairs``, ``visibility_rays``, ``matched_pixels``."""
     matched: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     """(n,) True where an earlier crack pixel was carried within the tolerance (linked or not)."""
-    grazed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
-    """(n,) True where the pixel's earlier point is in clear sight but too oblique: not cast (its hit would be
-    grazing, and dropped), not linked."""
+    skipped: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    """(n,) True where the view cannot place the pixel, so it is neither cast (its hit would be a miss or
+    grazing, and dropped) nor linked: its earlier point is in clear sight but too oblique, or it lies in a
+    cell of the frame whose four corners all miss the mesh or see it too obliquely (:func:`unplaceable`)."""
 
 
 def matched_images(earlier: dict[str, list[str]]) -> set[str]:
@@ -191,22 +192,57 @@ def _sight(view: PosedCamera, points: np.ndarray, caster: MeshCaster) -> tuple[n
     return clear & ~grazing, clear & grazing, len(sample) + len(points)
 
 
+PROBE_CELLS = 16
+"""The frame is cut into cells a sixteenth of its width for :func:`unplaceable`: 62 px at 1000 px, 5 % of the
+view's footprint. The structure's silhouette is a convex outline at that scale (a tower, a pier's faces), so a
+cell whose four corners all miss the mesh lies off it; a box face is a plane, a cylinder's incidence changes
+monotonically across a cell, so a cell whose four corners all see the surface too obliquely does too."""
+
+
+def unplaceable(view: PosedCamera, pixels: np.ndarray, caster: MeshCaster,
+                oblique: Callable[[np.ndarray, PosedCamera], np.ndarray] | None = None) -> tuple[np.ndarray, int]:
+    """(n,) crack ``pixels`` the view cannot place, and the rays cast to tell: those in frame cells (of
+    :data:`PROBE_CELLS` across) whose four corners all miss the mesh or hit it grazing or too ``oblique``. Only
+    the cells that hold crack pixels are probed, so the cost follows the cracks, not the frame. On a pier's
+    corner columns most segmented pixels are the other face, seen at 45-75 degrees, or the sky beside it."""
+    pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
+    if not len(pixels):
+        return np.zeros(0, bool), 0
+    width, height = view.size
+    step = width / PROBE_CELLS
+    cells = np.floor(pixels / step).astype(np.int64)
+    occupied, index = np.unique(cells, axis=0, return_inverse=True)
+    offsets = np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+    corners, corner_index = np.unique((occupied[:, None, :] + offsets[None]).reshape(-1, 2), axis=0,
+                                      return_inverse=True)
+    corner_px = np.minimum(corners * step, [width - 0.5, height - 0.5])
+    hits = caster.cast_pixels(view, np.maximum(corner_px, 0.5))
+    usable = hits.ok
+    if oblique is not None and usable.any():
+        usable = usable & ~oblique(np.where(usable[:, None], hits.points, 0.0), view)
+    cell_usable = usable[corner_index.reshape(-1, 4)].any(axis=1)
+    return ~cell_usable[index.ravel()], len(corners)
+
+
 def link_pixels(view: PosedCamera, pixels: np.ndarray, earlier: list[tuple[str, PlacedCrack2D]],
                 caster: MeshCaster, settings: LinkSettings,
-                homographies: dict[str, tuple[np.ndarray, float] | None]) -> Links:
+                homographies: dict[str, tuple[np.ndarray, float] | None],
+                oblique: Callable[[np.ndarray, PosedCamera], np.ndarray] | None = None) -> Links:
     """Link this image's crack ``pixels`` (n, 2) to the points its covisible ``earlier`` images placed, through
-    the ``homographies`` from them (``surf``) or the mesh (where there is none, or it does not hold)."""
+    the ``homographies`` from them (``surf``) or the mesh (where there is none, or it does not hold); skip those
+    the view cannot place (:func:`unplaceable`, with the ``oblique`` test of the design surface)."""
     pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
     links = Links(np.zeros(len(pixels), bool), np.full((len(pixels), 3), np.nan), Counter(),
                   np.zeros(len(pixels), bool), np.zeros(len(pixels), bool))
     if settings.mode == "off":
         return links
+    links.skipped, links.counts["visibility_rays"] = unplaceable(view, pixels, caster, oblique)
     tolerance = settings.tolerance_px
     for earlier_name, placed in earlier:
         if not len(placed.points) or links.linked.all():
             continue
         links.counts["overlap_pairs"] += 1
-        open_ = np.flatnonzero(~links.linked & ~links.grazed)
+        open_ = np.flatnonzero(~links.linked & ~links.skipped)
         fit = homographies.get(earlier_name)
         confirmed = None
         if fit is not None:
@@ -224,7 +260,7 @@ def link_pixels(view: PosedCamera, pixels: np.ndarray, earlier: list[tuple[str, 
             near, source = _nearest_candidates(pixels[open_], projected, tolerance)
             agree, grazed, rays = _sight(view, placed.points[source], caster)
             links.counts["visibility_rays"] += rays
-            links.grazed[open_[near][grazed]] = True
+            links.skipped[open_[near][grazed]] = True
             confirmed = (open_[near], source, agree)
             links.counts["mesh_pairs"] += 1
         index, source, agree = confirmed
@@ -241,8 +277,10 @@ class Linker:
     (kept until no later image is matched with them), and the SURF features of the ``surf`` mode."""
 
     def __init__(self, settings: LinkSettings, order: list[str], earlier: dict[str, list[str]],
-                 caster: MeshCaster, matcher: SurfMatcher | None = None) -> None:
+                 caster: MeshCaster, matcher: SurfMatcher | None = None,
+                 oblique: Callable[[np.ndarray, PosedCamera], np.ndarray] | None = None) -> None:
         self.settings = settings
+        self._oblique = oblique
         self.order = order
         self.earlier = earlier
         self._caster = caster
@@ -261,7 +299,7 @@ class Linker:
         """Link image ``name``'s crack ``pixels`` to what its covisible earlier images placed."""
         earlier = [(early, self._placed[early]) for early in self.earlier.get(name, []) if early in self._placed]
         homographies = self._matcher.homographies(name) if self._matcher is not None else {}
-        return link_pixels(view, pixels, earlier, self._caster, self.settings, homographies)
+        return link_pixels(view, pixels, earlier, self._caster, self.settings, homographies, self._oblique)
 
     def placed(self, name: str, position: int, placed: PlacedCrack2D) -> None:
         """Image ``name`` (at ``position`` in the flight order) placed ``placed``; forget what no later image needs."""

@@ -224,7 +224,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
         span = slice(start, start + len(skeleton))
         start += len(skeleton)
         linked = links.linked[span] if links is not None else np.zeros(len(skeleton), bool)
-        grazed = links.grazed[span] if links is not None else np.zeros(len(skeleton), bool)
+        skipped = links.skipped[span] if links is not None else np.zeros(len(skeleton), bool)
         pairs = segment.get("pairs", [])
         counts["rays_full"] += len(skeleton) + 2 * len(pairs)
         if links is not None and links.matched[span].any():
@@ -237,7 +237,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
             points[linked] = links.points[span][linked]
             if oblique is not None and linked.any():
                 keep[linked] = ~oblique(points[linked], view)
-        cast = ~linked & ~grazed
+        cast = ~linked & ~skipped
         if cast.any():
             hits = caster.cast_pixels(view, skeleton[cast])
             counts["rays"] += int(cast.sum())
@@ -246,7 +246,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
                 good = good & ~oblique(np.where(good[:, None], hits.points, 0.0), view)
             points[cast] = hits.points
             keep[cast] = good
-        cast_pairs = _cast_pairs(pairs, skeleton, linked | grazed)
+        cast_pairs = _cast_pairs(pairs, skeleton, linked | skipped)
         pair_px, pair_mm = _pair_widths_mm(view, caster, cast_pairs)
         counts["rays"] += 2 * len(cast_pairs)
         counts["hits"] += int(keep.sum())

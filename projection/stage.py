@@ -228,7 +228,7 @@ def _start_matching(reconstruction: pycolmap.Reconstruction, views: dict[str, Po
 
 def _linker(settings: LinkSettings, counts: dict[tuple[str, str], int], earlier: dict[str, list[str]],
             matcher: SurfMatcher | None, with_cracks: set[str], views: dict[str, PosedCamera], caster: MeshCaster,
-            order: list[str], image_dir: Path | None) -> tuple[Linker, dict[str, Any]]:
+            order: list[str], image_dir: Path | None, too_oblique: Callable | None) -> tuple[Linker, dict[str, Any]]:
     """The incremental projection's linker, and what ``stats.json`` says of its covisibility: the SfM points' or,
     for a model of cameras only (a rig's, the simulator's true cameras), the cameras' footprints on the mesh."""
     if settings.mode == "off":
@@ -242,7 +242,8 @@ def _linker(settings: LinkSettings, counts: dict[tuple[str, str], int], earlier:
             matcher = SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
                                   {name: view.size for name, view in views.items()}, order, earlier,
                                   settings.surf_max_side_px, settings.surf)
-    return Linker(settings, order, earlier, caster, matcher), {"covisibility": source, "covisibility_rays": rays}
+    return (Linker(settings, order, earlier, caster, matcher, too_oblique),
+            {"covisibility": source, "covisibility_rays": rays})
 
 
 def load_mesh(path: Path, grazing_limit_deg: float = 75.0) -> MeshCaster:
@@ -423,10 +424,10 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     def joint(points: np.ndarray) -> bool:
         return is_joint(points, structure, limits) and not ends_in_view(points, views, caster, limits, structure, lines)
 
-    linker, covisibility = _linker(*matching, views, caster, order, image_dir)
+    too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
+                   if structure is not None else None)
+    linker, covisibility = _linker(*matching, views, caster, order, image_dir, too_oblique)
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
-        too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
-                       if structure is not None else None)
         try:
             pieces, counts, sightings = project_incrementally(
                 views, features, caster, options.duplicate_tolerance_gsd * gsd_m, linker,

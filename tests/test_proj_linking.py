@@ -11,9 +11,16 @@ import pycolmap
 import pytest
 
 from geometry.optics import Intrinsics, pose_from_attitude
-from projection.linking import Linker, LinkSettings, covisible_earlier, flight_order, shared_point_counts
+from projection.linking import (
+    Linker,
+    LinkSettings,
+    covisible_earlier,
+    flight_order,
+    shared_point_counts,
+    unplaceable,
+)
 from projection.matching import SurfMatcher, warp_points, working_image
-from projection.pieces import project_incrementally
+from projection.pieces import project_incrementally, skeleton_pixels
 from projection.raycast import MeshCaster, PosedCamera
 from tests.test_proj_matching import TRUE_H, frame_corners, neighbour_and_this
 
@@ -117,8 +124,11 @@ def test_a_segment_seen_in_two_images_is_linked_once():
     pieces, counts, sightings = project_incrementally(views, features, wall, 0.0015, linker)
     assert counts["rays_full"] == 2 * (200 + 2 * 200)
     assert counts["linked_points"] == 200 and counts["linked_segments"] == counts["matched_segments"] == 1
-    # The second image cast only the sight lines of its candidates, sampled: every 8th of 200.
-    assert counts["rays"] == 600 + 25
+    # Each image probes the corners of the frame cells its crack lies in; the first casts its crack, the second
+    # only the sight lines of its candidates, sampled: every 8th of 200.
+    probes = [unplaceable(view, skeleton_pixels(features[name]), wall) for name, view in views.items()]
+    assert not any(skipped.any() for skipped, _ in probes)
+    assert counts["rays"] == 600 + 25 + sum(rays for _, rays in probes) and sum(rays for _, rays in probes) < 40
     assert [piece.image for piece in pieces] == ["0001.jpg"] and len(pieces[0].points) == 200
     assert np.abs(pieces[0].points - crack).max() < 1e-6
     assert len(sightings["0002.jpg"]) == 200  # it found the crack, though it placed nothing new
@@ -126,3 +136,22 @@ def test_a_segment_seen_in_two_images_is_linked_once():
     pieces_off, counts_off, _ = project_incrementally(views, features, wall, 0.0015, off)
     assert counts_off["rays"] == counts_off["rays_full"] == counts["rays_full"]
     assert sum(len(p.points) for p in pieces_off) == 200  # the 3-D tolerance dropped the second image's
+
+
+def test_pixels_off_the_mesh_or_too_oblique_are_not_cast():
+    """A camera that sees the wall's edge: crack pixels beyond it (sky) and on a face seen at 80 degrees are
+    skipped by their cells' corners; those on the wall, seen head-on, are kept."""
+    _, views = _wall_views()
+    view = views["0001.jpg"]
+    on_wall = view.project(np.column_stack([np.linspace(-0.3, 0.3, 50), np.zeros(50), np.zeros(50)]))[0]
+    edge_wall = MeshCaster(np.array([[-10.0, 0, -10], [0.0, 0, -10], [0.0, 0, 10], [-10, 0, 10]]),
+                           np.array([[0, 1, 2], [0, 2, 3]]), grazing_limit_deg=40.0)
+    beyond = view.project(np.column_stack([np.linspace(0.5, 0.9, 50), np.zeros(50), np.zeros(50)]))[0]
+    skipped, rays = unplaceable(view, np.vstack([on_wall, beyond]), edge_wall)
+    assert not skipped[:25].any()  # west of the edge, on the wall
+    assert skipped[-25:].all()  # east of it, sky
+    assert 0 < rays < 40
+    grazing = MeshCaster(np.array([[-10.0, 0, -10], [10, 0, -10], [10, 0, 10], [-10, 0, 10]]),
+                         np.array([[0, 1, 2], [0, 2, 3]]), grazing_limit_deg=5.0)
+    far = view.project(np.column_stack([np.linspace(0.4, 0.8, 50), np.zeros(50), np.zeros(50)]))[0]
+    assert unplaceable(view, far, grazing)[0].all()  # 11-22 degrees off axis: beyond a 5-degree limit
