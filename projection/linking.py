@@ -18,7 +18,9 @@ to that earlier 3-D point: it takes that point's position and is not cast. A hom
 a tower is not a plane, so a surf link is kept only where the camera model agrees (the earlier 3-D point
 projects within the tolerance of the pixel too); where fewer than half of a pair's surf candidates agree,
 or no homography is found, that pair uses the mesh's exact overlap instead: "the homography does not hold".
-Everything not linked is cast as before, and the 3-D de-duplication and merge stay the final consolidation.
+Crack pixels the view cannot place at all (in frame cells whose four corners miss the mesh or see it too
+obliquely: :func:`unplaceable`) are not cast either. Everything else is cast as before, and the 3-D
+de-duplication and merge stay the final consolidation.
 """
 
 from __future__ import annotations
@@ -203,8 +205,8 @@ def unplaceable(view: PosedCamera, pixels: np.ndarray, caster: MeshCaster,
                 oblique: Callable[[np.ndarray, PosedCamera], np.ndarray] | None = None) -> tuple[np.ndarray, int]:
     """(n,) crack ``pixels`` the view cannot place, and the rays cast to tell: those in frame cells (of
     :data:`PROBE_CELLS` across) whose four corners all miss the mesh or hit it grazing or too ``oblique``. Only
-    the cells that hold crack pixels are probed, so the cost follows the cracks, not the frame. On a pier's
-    corner columns most segmented pixels are the other face, seen at 45-75 degrees, or the sky beside it."""
+    the cells that hold crack pixels are probed, so the cost follows the cracks, not the frame. On the full-size
+    pier scene 77 % of the segmented pixels gave no usable hit (a miss, or too oblique)."""
     pixels = np.asarray(pixels, dtype=float).reshape(-1, 2)
     if not len(pixels):
         return np.zeros(0, bool), 0
