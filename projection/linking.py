@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
-from projection.matching import SurfMatcher, warp_points
+from projection.matching import SurfMatcher, last_uses, warp_points
 from projection.raycast import MeshCaster, PosedCamera
 from projection.surf import SurfParams
 
@@ -149,7 +149,8 @@ class Links:
     points: np.ndarray
     """(n, 3) the earlier surface point a linked pixel takes (NaN where not linked)."""
     counts: Counter = field(default_factory=Counter)
-    """``overlap_pairs``, ``homography_pairs``, ``mesh_pairs``, ``visibility_rays``, ``matched_pixels``."""
+    """``overlap_pairs``, ``homography_pairs``, ``mesh_pairs``, ``visibility_rays`` (the probes' and sight lines'
+    rays)."""
     matched: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     """(n,) True where an earlier crack pixel was carried within the tolerance (linked or not)."""
     skipped: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
@@ -269,9 +270,7 @@ def link_pixels(view: PosedCamera, pixels: np.ndarray, earlier: list[tuple[str, 
         links.matched[index] = True
         links.linked[index[agree]] = True
         links.points[index[agree]] = placed.points[source[agree]]
-    links.counts["matched_pixels"] = int(links.matched.sum())
     return links
-
 
 
 class Linker:
@@ -288,14 +287,7 @@ class Linker:
         self._caster = caster
         self._matcher = matcher
         self._placed: dict[str, PlacedCrack2D] = {}
-        position = {name: k for k, name in enumerate(order)}
-        self._last_use = {name: k for k, name in enumerate(order)}
-        for name, names in earlier.items():
-            for early in names:
-                self._last_use[early] = max(self._last_use[early], position.get(name, 0))
-        self._drop_at: dict[int, list[str]] = {}
-        for name, k in self._last_use.items():
-            self._drop_at.setdefault(k, []).append(name)
+        self._last_use, self._drop_at = last_uses(order, earlier)
 
     def links(self, name: str, view: PosedCamera, pixels: np.ndarray) -> Links:
         """Link image ``name``'s crack ``pixels`` to what its covisible earlier images placed."""
@@ -311,6 +303,6 @@ class Linker:
             self._placed.pop(early, None)
 
     def close(self) -> None:
-        """Stop the SURF thread (the projection is done or failed)."""
+        """End the SURF matching process (the projection is done or failed)."""
         if self._matcher is not None:
             self._matcher.close()

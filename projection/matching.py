@@ -138,6 +138,21 @@ def working_image(path: Path, size: tuple[int, int], max_side_px: int) -> tuple[
     return image, np.array([image.shape[1] / width, image.shape[0] / height])
 
 
+def last_uses(order: list[str], earlier: dict[str, list[str]]) -> tuple[dict[str, int], dict[int, list[str]]]:
+    """When each image of ``order`` is last needed: its own position, or the latest position of an image it is
+    an ``earlier`` image of (names outside ``order`` ignored); and, by position, the images done with there."""
+    position = {name: k for k, name in enumerate(order)}
+    last_use = dict(position)
+    for name, names in earlier.items():
+        for early in names:
+            if name in position and early in position:
+                last_use[early] = max(last_use[early], position[name])
+    done_at: dict[int, list[str]] = {}
+    for name, k in last_use.items():
+        done_at.setdefault(k, []).append(name)
+    return last_use, done_at
+
+
 Fit = tuple[np.ndarray, float]
 """A homography mapping an earlier image's pixels to this one's, and its inliers' RMS in this image's pixels."""
 ImageRef = tuple[str, str, tuple[int, int]]
@@ -227,13 +242,7 @@ class SurfMatcher:
         self._position = position
         self._refs = {name: (name, str(image_paths[name]), sizes[name]) for name in self._order}
         self._earlier = {name: [e for e in earlier.get(name, []) if e in position] for name in self._order}
-        last_use = dict(position)
-        for name in self._order:
-            for early in self._earlier[name]:
-                last_use[early] = max(last_use[early], position[name])
-        self._forget_at: dict[int, list[str]] = {}
-        for name, k in last_use.items():
-            self._forget_at.setdefault(k, []).append(name)
+        self._forget_at = last_uses(self._order, self._earlier)[1]
         self._settings = (max_side_px, params)
         self._submitted = self._received = 0
         self._unreadable: set[str] = set()

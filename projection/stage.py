@@ -47,7 +47,7 @@ from projection.linking import (
 from projection.matching import SurfMatcher
 from projection.measure import crack_record, resolution_floor_px
 from projection.merge import CollinearRule, MergedCrack, join_collinear, merge_pieces
-from projection.pieces import FOUND_MIN_POINTS, ProjectionResume, finders, project_incrementally, skeleton_pixels
+from projection.pieces import FOUND_MIN_POINTS, ProjectionResume, finders, project_incrementally
 from projection.raycast import MeshCaster, PosedCamera
 
 log = logging.getLogger(__name__)
@@ -205,25 +205,28 @@ def _with_cracks(counts: dict[tuple[str, str], int], with_cracks: set[str]) -> d
 
 def _start_matching(reconstruction: pycolmap.Reconstruction, views: dict[str, PosedCamera], order: list[str],
                     with_cracks: set[str], options: ProjectionOptions, image_dir: Path | None
-                    ) -> tuple[LinkSettings, dict[tuple[str, str], int], dict[str, list[str]], SurfMatcher | None,
-                               set[str]]:
+                    ) -> tuple[LinkSettings, dict[tuple[str, str], int], dict[str, list[str]], SurfMatcher | None]:
     """The link settings, the pairs' shared SfM points, each image's covisible earlier images (among the images
     ``with_cracks``) and (``surf``) the SURF matcher, already matching the first images while the mesh loads."""
     settings = LinkSettings(options.incremental, options.duplicate_tolerance_gsd, options.overlap_neighbours,
                             options.min_shared_points, options.surf_max_side_px)
     if options.incremental == "off":
-        return settings, {}, {}, None, with_cracks
+        return settings, {}, {}, None
+    if options.incremental == "surf" and image_dir is None:
+        log.warning("projection: no image folder given; surf matching falls back to the mesh's overlap")
     counts = shared_points(reconstruction)
     earlier = covisible_earlier(order, _with_cracks(counts, with_cracks), settings)
-    matcher = None
-    if options.incremental == "surf" and counts:
-        if image_dir is None:
-            log.warning("projection: no image folder given; surf matching falls back to the mesh's overlap")
-        else:
-            matcher = SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
-                                  {name: view.size for name, view in views.items()}, order, earlier,
-                                  settings.surf_max_side_px, settings.surf)
-    return settings, counts, earlier, matcher, with_cracks
+    return settings, counts, earlier, _surf_matcher(settings, views, order, earlier, image_dir) if counts else None
+
+
+def _surf_matcher(settings: LinkSettings, views: dict[str, PosedCamera], order: list[str],
+                  earlier: dict[str, list[str]], image_dir: Path | None) -> SurfMatcher | None:
+    """The SURF matcher of the images that take part in a pair (``surf`` with an image folder; else None)."""
+    if settings.mode != "surf" or image_dir is None:
+        return None
+    return SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
+                       {name: view.size for name, view in views.items()}, order, earlier,
+                       settings.surf_max_side_px, settings.surf)
 
 
 def _linker(settings: LinkSettings, counts: dict[tuple[str, str], int], earlier: dict[str, list[str]],
@@ -238,10 +241,7 @@ def _linker(settings: LinkSettings, counts: dict[tuple[str, str], int], earlier:
         (counts, rays), source = footprint_counts({name: views[name] for name in with_cracks}, caster), "footprints"
         settings = replace(settings, min_shared_points=1)
         earlier = covisible_earlier(order, counts, settings)
-        if settings.mode == "surf" and image_dir is not None:
-            matcher = SurfMatcher({name: image_dir / name for name in matched_images(earlier)},
-                                  {name: view.size for name, view in views.items()}, order, earlier,
-                                  settings.surf_max_side_px, settings.surf)
+        matcher = _surf_matcher(settings, views, order, earlier, image_dir)
     return (Linker(settings, order, earlier, caster, matcher, too_oblique),
             {"covisibility": source, "covisibility_rays": rays})
 
@@ -399,7 +399,8 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
     views = views_of(reconstruction)
     features = load_features(features_dir)
     order = flight_order([name for name in features if name in views], capture_times)
-    with_cracks = {name for name in order if len(skeleton_pixels(features[name]))}
+    with_cracks = {name for name in order
+                   if any(len(segment["skeleton_px"]) for segment in features[name].get("segments", []))}
     matching = _start_matching(reconstruction, views, order, with_cracks, options, image_dir)
     caster = load_mesh(mesh_path, options.grazing_limit_deg)
     resume = None if partial_dir is None else _resume(partial_dir, model_dir, mesh_path, features_dir, structure,
@@ -426,7 +427,7 @@ def project_cracks(model_dir: Path, mesh_path: Path, features_dir: Path, out_dir
 
     too_oblique = ((lambda points, view: oblique(structure, points, view.centre, options.grazing_limit_deg))
                    if structure is not None else None)
-    linker, covisibility = _linker(*matching, views, caster, order, image_dir, too_oblique)
+    linker, covisibility = _linker(*matching, with_cracks, views, caster, order, image_dir, too_oblique)
     with tqdm(total=len(features), desc="project", unit="img", disable=None) as bar:
         try:
             pieces, counts, sightings = project_incrementally(
