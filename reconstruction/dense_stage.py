@@ -33,7 +33,7 @@ from reconstruction.dense.views import plan_views
 from reconstruction.dense.workspace import undistort
 from reconstruction.mesh.cleanup import decimate, fill_holes, remove_floaters, trim
 from reconstruction.mesh.compare import surface_agreement
-from reconstruction.mesh.poisson import auto_depth, density_threshold, poisson
+from reconstruction.mesh.poisson import auto_depth, density_threshold, octree_extent_m, poisson
 from reconstruction.mesh.primitive import fit_primitive, primitive_mesh
 from reconstruction.shapefit import StructureSpec
 
@@ -190,20 +190,31 @@ def _write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> Path:
 def _poisson_mesh(cloud_path: Path, spacing_m: float | None, options: MeshOptions,
                   stats: dict[str, Any]) -> o3d.geometry.TriangleMesh:
     """Poisson, density trim, floaters, small holes, decimation; the steps' figures go into ``stats``."""
+    begin = time.perf_counter()
     cloud = o3d.io.read_point_cloud(str(cloud_path))
     depth = options.depth or (auto_depth(cloud, 3.0 * spacing_m) if spacing_m else DEFAULT_POISSON_DEPTH)
     mesh, densities = poisson(cloud, depth, cpu_threads(options.num_threads))
-    stats["poisson"] = {"depth": depth, "raw_triangles": len(mesh.triangles)}
+    # The steps' times apart: the solve grows with the points and the octree, the clean-up with the raw
+    # triangles, and the decimation only runs past max_triangles (the cost model fits each on its own).
+    timings = {"solve": time.perf_counter() - begin}
+    stats["poisson"] = {"depth": depth, "cell_m": round(octree_extent_m(cloud) / 2**depth, 6),
+                        "raw_triangles": len(mesh.triangles), "timings_s": {"solve": round(timings["solve"], 3)}}
     if len(mesh.triangles) == 0:  # e.g. a cloud without usable normals: Poisson has nothing to integrate
         return mesh
+    step = time.perf_counter()
     threshold = density_threshold(densities, options.trim_sigmas)
     mesh = trim(mesh, densities >= threshold)
     mesh, pieces = remove_floaters(mesh, options.min_piece_fraction)
     mesh, added, non_manifold = fill_holes(mesh, options.max_hole_edges)
+    timings["cleanup"], step = time.perf_counter() - step, time.perf_counter()
+    cleaned = len(mesh.triangles)
     mesh = decimate(mesh, options.max_triangles)
+    timings["decimate"] = time.perf_counter() - step
     stats["poisson"].update(density_threshold=round(threshold, 4), vertices_trimmed=int((densities < threshold).sum()),
                             floaters_removed=pieces, hole_triangles_added=added,
-                            non_manifold_triangles_removed=non_manifold)
+                            non_manifold_triangles_removed=non_manifold, cleaned_triangles=cleaned,
+                            decimated_from=cleaned if cleaned > options.max_triangles else 0,
+                            timings_s={k: round(v, 3) for k, v in timings.items()})
     return mesh
 
 

@@ -1,4 +1,5 @@
-"""The ``report`` stage: ``report/report.pdf``, ``model.glb``, ``cracks.csv``, ``cracks.geojson``.
+"""The ``report`` stage: ``report/report.pdf``, ``model.glb``, ``cracks.csv``, ``cracks.geojson`` and
+``stats.json`` (what it drew and its steps' times, like every stage's).
 
 :func:`report` writes the report of a workspace (the pipeline's ``towerscan report -w WORK/``
 and its report stage call it with what the job says). It reads only what earlier stages wrote
@@ -16,8 +17,8 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from core.atomic import atomic_dir, write_bytes_atomic
-from core.workspace import StageName, Workspace
+from core.atomic import atomic_dir, write_bytes_atomic, write_json_atomic
+from core.workspace import STATS_JSON, StageName, Workspace
 from reports.compare import Tolerances, compare
 from reports.elevation import elevation_figure, mesh_coverage, plan_coverage, surface_map
 from reports.exports import write_csv, write_geojson
@@ -31,7 +32,7 @@ from reports.texture import View, texture_mesh
 from reports.views3d import views_figure
 
 log = logging.getLogger("towerscan.report")
-REPORT_FILES = ("report.pdf", "model.glb", "cracks.csv", "cracks.geojson")
+REPORT_STATS_SCHEMA = "towerscan.report-stats/1"
 
 
 class ReportOptions(BaseModel):
@@ -146,6 +147,13 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions,
     if inputs.origin is not None:
         written.append(write_geojson(out_dir / "cracks.geojson", cracks, classes, gsd, inputs.review, inputs.origin))
     _timed("exports", timings, start)
+    written.append(write_json_atomic(out_dir / STATS_JSON, {
+        "schema": REPORT_STATS_SCHEMA, "cracks": len(cracks), "rejected_on_review": len(inputs.rejected),
+        "mesh_triangles": len(mesh.faces) if mesh is not None else 0,
+        "glb_triangles": len(small.faces) if small is not None else 0,
+        "texture": None if texture is None else {"size_px": list(texture.size), "texel_mm": round(texture.texel_mm, 4),
+                                                 "images": texture.views_used},
+        "timings_s": timings}))
     log.info("report: %d crack(s) reported, %d rejected on review; %s", len(cracks), len(inputs.rejected),
              ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return written

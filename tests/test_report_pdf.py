@@ -47,7 +47,11 @@ def _cracks(work: Path) -> list[dict]:
 
 def test_every_crack_and_its_measurements_are_in_the_pdf(mission):
     work, written = mission
-    assert [p.name for p in written] == ["report.pdf", "model.glb", "cracks.csv", "cracks.geojson"]
+    assert [p.name for p in written] == ["report.pdf", "model.glb", "cracks.csv", "cracks.geojson", "stats.json"]
+    stats = json.loads((work / "report" / "stats.json").read_text())
+    assert stats["schema"] == "towerscan.report-stats/1" and stats["cracks"] == len(_cracks(work))
+    assert 0 < stats["glb_triangles"] <= stats["mesh_triangles"]
+    assert set(stats["timings_s"]) >= {"map", "pdf", "glb", "exports"}
     text = pdf_text(work / "report" / "report.pdf")
     for crack in _cracks(work):
         assert crack["id"] in text
@@ -169,7 +173,7 @@ def test_zero_cracks_says_so(tmp_path):
 def test_missing_optional_inputs_are_named(tmp_path):
     work = make_workspace(tmp_path, images=0, mesh=False, stats=False, plan=False, job=False, origin=False)
     written = report_workspace(work)
-    assert [p.name for p in written] == ["report.pdf", "model.glb", "cracks.csv"]
+    assert [p.name for p in written] == ["report.pdf", "model.glb", "cracks.csv", "stats.json"]
     text = pdf_text(work / "report" / "report.pdf")
     assert "Inputs not available" in text
     for missing in ("job.yaml", "plan.json", "sfm/stats.json", "mesh/", "geodetic origin", "images"):
@@ -192,7 +196,7 @@ def test_report_runs_as_a_pipeline_stage(tmp_path, monkeypatch):
     manifest = run_job(load_job(work / "job.yaml"), Workspace(work))
     assert manifest["stages"]["report"]["state"] == "done"
     assert sorted(manifest["stages"]["report"]["outputs"]) == sorted(
-        f"report/{n}" for n in ("report.pdf", "model.glb", "cracks.csv", "cracks.geojson"))
+        f"report/{n}" for n in ("report.pdf", "model.glb", "cracks.csv", "cracks.geojson", "stats.json"))
 
 
 def test_a_long_stats_mapping_stays_one_short_line():

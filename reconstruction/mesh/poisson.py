@@ -16,12 +16,18 @@ import open3d as o3d
 
 from core.stats import mad_sigma
 
+OCTREE_SCALE = 1.1
+"""Open3D's default ``scale``: the octree's cube is 1.1 times the cloud's bounding box."""
 
-def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float, scale: float = 1.1, lowest: int = 7,
-               highest: int = 11) -> int:
+
+def octree_extent_m(cloud: o3d.geometry.PointCloud) -> float:
+    """Edge of the Poisson octree's cube: the cloud's longest bounding-box side times :data:`OCTREE_SCALE`."""
+    return float(np.max(cloud.get_max_bound() - cloud.get_min_bound())) * OCTREE_SCALE
+
+
+def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float, lowest: int = 7, highest: int = 11) -> int:
     """The octree depth whose finest cell is about ``cell_m`` over the cloud's bounding box."""
-    extent = float(np.max(cloud.get_max_bound() - cloud.get_min_bound())) * scale
-    return int(np.clip(math.ceil(math.log2(max(extent / cell_m, 2.0))), lowest, highest))
+    return int(np.clip(math.ceil(math.log2(max(octree_extent_m(cloud) / cell_m, 2.0))), lowest, highest))
 
 
 def poisson(cloud: o3d.geometry.PointCloud, depth: int, num_threads: int = -1) -> tuple[o3d.geometry.TriangleMesh,
