@@ -7,9 +7,10 @@ single-threaded COLMAP makes every stage repeatable). On Ray the CNN job's segme
 fans out as Ray tasks of four images. Ray's scratch folder and ``HOME`` (it writes ``~/.ray/auth_token``)
 are in pytest's temporary folder.
 
-A second local instance, started once in this process with one logical GPU, runs stage-like tasks that fan
-out GPU tasks, as segmentation and torch dense do: they must finish (they deadlocked while a stage task held
-the GPU).
+A second local instance, started once in this process with one logical GPU and 4 GiB of memory to reserve,
+runs stage-like tasks that fan out GPU tasks, as segmentation and torch dense do, and chunked-SfM-like tasks
+that fan out bands asking for memory: they must finish (they deadlocked while a stage task held the GPU, or
+could while stage tasks held the memory).
 """
 
 from __future__ import annotations
@@ -151,6 +152,9 @@ def test_resource_hints_only_where_the_cluster_has_them():
     assert stage_resources("dense", with_gpu) == {"num_cpus": 1, "memory": 4 * 2**30}
     assert ray_resources(with_gpu, num_gpus=1.0) == {"num_cpus": 1, "num_gpus": 1.0}
     assert ray_resources({"CPU": 4.0, "GPU": 0.5}, num_gpus=1.0)["num_gpus"] == 0.5  # no more than there is
+    # A chunked SfM's task holds no memory while its bands, which ask for theirs, run; an unchunked one holds it.
+    assert stage_resources("sfm", with_gpu, {"chunk_height_m": 10.0}) == {"num_cpus": 1}
+    assert stage_resources("sfm", with_gpu, {"matching": "spatial"}) == {"num_cpus": 1, "memory": 4 * 2**30}
 
 
 def test_ray_task_failures_read_as_the_exit_code_table_says():
@@ -188,7 +192,8 @@ def one_gpu_ray(tmp_path_factory) -> Iterator[dict[str, float]]:
     come last in the module: test_bad_job_is_reported_before_ray_starts needs no Ray running."""
     with pytest.MonkeyPatch.context() as patch:
         scratch = ray_home(tmp_path_factory, patch, "ray1gpu")
-        ray.init(num_cpus=2, num_gpus=1, include_dashboard=False, _temp_dir=str(scratch / "t"), log_to_driver=False)
+        ray.init(num_cpus=2, num_gpus=1, _memory=4 * 2**30, include_dashboard=False, _temp_dir=str(scratch / "t"),
+                 log_to_driver=False)
         # The tasks below are this module's functions, sent by value: by name, every new worker would import
         # this module and all it imports (the simulator, the planner), seconds each on a busy machine.
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -220,6 +225,29 @@ def test_gpu_stages_finish_on_a_one_gpu_cluster(one_gpu_ray):
     results = ray.get(tasks, timeout=60)
     print(f"three GPU stages on one GPU: {time.perf_counter() - begin:.1f} s")
     assert results == [[(0, [0]), (1, [0]), (2, [0])], [(0, [0]), (1, [0])], [(0, [0])]]
+
+
+def band_item(index: int) -> int:
+    """A band of :func:`chunked_sfm_stage`."""
+    return index
+
+
+def chunked_sfm_stage(bands: int) -> list[int]:
+    """A chunked SfM's stage task: its bands go out as tasks that each ask for memory, as map_chunks' do."""
+    return fan_out(band_item, range(bands), memory_bytes=3 * 2**30, name="band")
+
+
+def test_chunked_sfm_stages_finish_on_a_cluster_with_little_memory(one_gpu_ray):
+    # 4 GiB to reserve: a band asks for 2 (half the cluster's, the cap), and so would each stage task if it held
+    # the 4-GiB hint. Two such stage tasks would then hold it all, and no band would start.
+    assert one_gpu_ray["memory"] == 4 * 2**30
+    stage = ray.remote(chunked_sfm_stage)
+    options = stage_resources("sfm", one_gpu_ray, {"chunk_height_m": 10.0})
+    assert "memory" not in options
+    begin = time.perf_counter()
+    results = ray.get([stage.options(**options).remote(3) for _ in range(2)], timeout=60)
+    print(f"two chunked SfM stages on 4 GiB: {time.perf_counter() - begin:.1f} s")
+    assert results == [[0, 1, 2], [0, 1, 2]]
 
 
 def end_worker() -> None:

@@ -16,7 +16,9 @@ process killed by a signal) and the job is retried; the rerun resumes from its l
 A stage task asks for no GPU, even for the stages that use one: their GPU work is fanned out
 (:func:`core.fanout.fan_out`) as tasks that each ask for the GPU, and a stage task waiting for
 them in ``ray.get`` would hold its GPU meanwhile (Ray hands back only CPUs there): on a cluster
-with one GPU they would wait for it forever.
+with one GPU they would wait for it forever. COLMAP's PatchMatch, one call over all views, goes out
+the same way, as one task that holds a GPU (``reconstruction.dense.colmap_cuda``). Memory is held the same
+way, so a chunked SfM's stage task asks for none: its bands ask for theirs (:func:`stage_resources`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from typing import Any
 from core.errors import EXIT_OK, StageFailed, UserError, WorkerLost, exit_status
 from core.fanout import ray_resources
 from core.workspace import StageName
+from pipeline.job import load_job
 from workflows.batch import JobResult, load_batch, run_batch
 
 log = logging.getLogger(__name__)
@@ -57,7 +60,6 @@ def run_stage(job_path: str, workspace: str, stage: str) -> tuple[int, str]:
     """
     import pipeline.chain  # noqa: F401  (registers every stage in this worker)
     from core.workspace import Workspace
-    from pipeline.job import load_job
     from pipeline.runner import run_job
 
     try:
@@ -67,13 +69,20 @@ def run_stage(job_path: str, workspace: str, stage: str) -> tuple[int, str]:
     return EXIT_OK, ""
 
 
-def stage_resources(stage: str, cluster: dict[str, float]) -> dict[str, Any]:
-    """Ray resource options for one stage task, given ``ray.cluster_resources()``: 1 CPU, no GPU (the module
-    docstring says why), memory where the cluster can meet it (:func:`core.fanout.ray_resources`).
+def stage_resources(stage: str, cluster: dict[str, float], options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Ray resource options for one stage task, given ``ray.cluster_resources()`` and the job's options of the
+    stage (``stages.<stage>``): 1 CPU, no GPU (the module docstring says why), memory where the cluster can meet
+    it (:func:`core.fanout.ray_resources`).
 
-    On a real cluster the 4 GiB memory hint is below any node that can run SfM at all.
+    On a real cluster the 4 GiB memory hint is below any node that can run SfM at all. A chunked SfM
+    (``chunk_height_m``) asks for none: its bands go out as tasks that ask for their own
+    (:func:`reconstruction.chunks.map_chunks`), and Ray hands a waiting task's CPU back but not its memory, so
+    a few chunked jobs at once would hold all of it while their bands wait for it.
     """
-    return ray_resources(cluster, memory_bytes=MEMORY_HINTS_BYTES.get(stage))
+    memory = MEMORY_HINTS_BYTES.get(stage)
+    if stage == StageName.SFM and (options or {}).get("chunk_height_m") is not None:
+        memory = None
+    return ray_resources(cluster, memory_bytes=memory)
 
 
 def task_failure(stage: str, err: Exception) -> tuple[int, str]:
@@ -101,11 +110,15 @@ def ray_run_job(ray: Any, stages: list[str]) -> Callable[[Path, Path], tuple[int
 
     def run(job_path: Path, workspace: Path) -> tuple[int, str]:
         workspace.mkdir(parents=True, exist_ok=True)
+        try:  # validated when the batch began (workflows.batch.load_batch), but it may have changed since
+            stage_options = load_job(Path(job_path)).stages
+        except UserError as err:
+            return exit_status(err)
         for stage in stages:
             # max_retries=0: the batch's own retry (with backoff and a summary row) handles lost
             # workers, so a job's attempts are counted in one place on both executors.
             task = remote.options(name=f"{workspace.name}:{stage}", max_retries=0,
-                                  **stage_resources(stage, cluster))
+                                  **stage_resources(stage, cluster, stage_options.get(stage)))
             try:
                 code, message = ray.get(task.remote(str(Path(job_path).resolve()), str(workspace.resolve()), stage))
             except ray.exceptions.RayError as err:

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Literal
 
-from reconstruction.dense.colmap_cuda import ColmapUnavailable, colmap_depth_maps
+from reconstruction.dense.colmap_cuda import ColmapUnavailable, colmap_depth_maps_on_gpu
 from reconstruction.dense.torch_backend import DepthMaps, TorchDepthOptions, torch_depth_maps
 from reconstruction.dense.views import ViewPlan
 from reconstruction.dense.workspace import DenseWorkspace
@@ -31,7 +31,7 @@ def compute_depth_maps(workspace: DenseWorkspace, plans: list[ViewPlan], backend
         begin = time.perf_counter()
         names = {i: image.name for i, image in workspace.model().images.items()}
         try:
-            written = colmap_depth_maps(workspace, plans, names, num_threads=options.num_threads or -1)
+            written = colmap_depth_maps_on_gpu(workspace, plans, names, num_threads=options.num_threads or -1)
             elapsed = round(time.perf_counter() - begin, 3)
             return DepthMaps("colmap", "cuda", written, timings_s={"patch_match": elapsed})
         except ColmapUnavailable as err:
