@@ -6,7 +6,8 @@ For each job size (stops x image scale) the packaged ``tower_section`` scene is 
 to ``3 x stops`` images, and the job chain runs stage by stage in a fresh process (so the CNN, torch and
 COLMAP start cold in every size, as in a real job). Per stage: wall seconds (the manifest's ``duration_s``,
 the sub-steps from ``stats.json``'s ``timings_s``) and CPU seconds (``resource.getrusage``, self and
-children, around the stage). SfM is forced to the matcher the tower gets (``spatial``: more than
+children, around the stage), and a fixed single-threaded workload's time before and after it (the machine's
+speed at the time: a shared VM's drifts). SfM is forced to the matcher the tower gets (``spatial``: more than
 ``exhaustive_max_images`` images with positions, stills), so the small jobs match the way the big one would.
 
 Each cost is then fitted as ``a + sum(b_i x_i)`` (non-negative least squares) over the training sizes, the
@@ -21,14 +22,22 @@ one where a small job's time is mostly per-item overhead:
   docs/scale-out.md), per band of the chunked tower, plus a serial merge;
 - dense: images, pixel x plane hypotheses of the torch plane sweep (counted by wrapping its ``_plane_count``;
   the planes grow with the image width up to ``max_planes``);
-- mesh: fused points (carried to the tower as points per point spacing^2 over its surface);
-- segmentation: images, images x MP; projection, report, sfm georegister and the rest of sfm: images.
+- mesh: the Poisson solve with the fused points and the raw triangles (the octree's surface cells), fitted also
+  on each size's cloud solved again 1-4 octree levels coarser (``poisson_probes``: the points apart from the
+  cells, which auto_depth makes grow together), the clean-up with the raw triangles, the decimation with the
+  triangles it starts from (only past ``max_triangles``), the rest (primitive fit, comparison, writing) with the
+  points and the triangles; carried to the tower as points per point spacing^2 and raw triangles per octree
+  cell^2 over its surface;
+- report: the texture with images x MP (each image is read once) and the atlas' texels, the mesh steps
+  (3-D views, decimation, GLB) with the mesh's triangles, the rest (map, PDF, exports) with the images;
+- segmentation: images, images x MP; projection, sfm georegister and the rest of sfm: images.
 
 A further size checks the fit (within 20 % per stage and in total), then the tower is predicted on one
 2-core machine like this one, 8 machines of 16 cores and 8 machines of 16 cores with one GPU each, under
 the assumptions printed with it (``--efficiency``, ``--gpu-speedup``, ``--gpu-sift-speedup``).
 
-usage: python tests/benchmarks/bench_cost_model.py [-w WORK] [--sizes 24@0.3,48@0.5,96@0.3,24@0.5] [--check 72@0.4]
+usage: python tests/benchmarks/bench_cost_model.py [-w WORK] [--sizes 24@0.3,48@0.5,96@0.3,24@0.5,72@0.4]
+       [--check 60@0.45]
        [--reuse] [--json OUT.json]
 """
 
@@ -110,6 +119,40 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
+def speed_probe_s(repeats: int = 5) -> float:
+    """Seconds of a fixed single-threaded workload (a sort and an FFT), the median of ``repeats``: how fast this
+    machine runs right now, recorded before and after each stage. On the shared VM the same job's stage times
+    differ by up to 1.7x between runs (docs/scale-out.md); the probe shows the machine's own speed drifting."""
+    rng = np.random.default_rng(0)
+    values, image = rng.random(3_000_000), rng.random((1024, 1024))
+    times = []
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        np.sort(values)
+        np.fft.fft2(image)
+        times.append(time.perf_counter() - begin)
+    return float(np.median(times))
+
+
+def poisson_probes(root: Path, depth: int) -> list[dict[str, float]]:
+    """The Poisson solve of the size's own fused cloud again at one to four octree levels coarser: the same
+    points over 4 to 256 times fewer cells. At ``auto_depth`` the points and the octree's cells grow together
+    (a cell of 3 point spacings), so the sizes alone cannot tell the solve's cost per point from its cost per
+    cell; the tower's depth is capped at 11, with some 10^5 points per cell, where only the first matters."""
+    import open3d as o3d
+
+    from reconstruction.mesh.poisson import poisson
+
+    probes = []
+    for coarser in range(depth - 1, max(depth - 5, 1), -1):
+        begin = time.perf_counter()
+        cloud = o3d.io.read_point_cloud(str(root / "dense" / "fused.ply"))  # as the stage's solve, read included
+        mesh, _ = poisson(cloud, coarser, num_threads=2)
+        probes.append({"depth": coarser, "points": len(cloud.points), "raw_triangles": len(mesh.triangles),
+                       "solve_s": time.perf_counter() - begin})
+    return probes
+
+
 def write_scene(path: Path) -> Path:
     """The packaged tower section with its region widened to ``SCENE_AZIMUTH_DEG`` (same cracks, surface)."""
     from workflows.demo import packaged_scene
@@ -178,11 +221,14 @@ def measure_size(root: Path, size: Size) -> dict[str, Any]:
 
     planes, undo = count_planes()
     cpu_s: dict[str, float] = {}
+    speed_s: dict[str, float] = {}
     try:
         for stage in STAGES:
+            probe_before = speed_probe_s()
             before = cpu_seconds()
             manifest = run_job_file(job_path, root, until=stage)
             cpu_s[stage] = cpu_seconds() - before
+            speed_s[stage] = (probe_before + speed_probe_s()) / 2
     finally:
         undo()
     wall_s = {stage: float(manifest["stages"][stage].get("duration_s") or 0.0) for stage in STAGES}
@@ -192,7 +238,10 @@ def measure_size(root: Path, size: Size) -> dict[str, Any]:
         return json.loads(path.read_text()) if path.exists() else {}
 
     frames, sfm, dense, mesh = stats("frames"), stats("sfm"), stats("dense"), stats("mesh")
-    segmentation, projection = stats("segmentation"), stats("projection")
+    segmentation, projection, report = stats("segmentation"), stats("projection"), stats("report")
+    poisson = mesh.get("poisson", {})
+    probes = poisson_probes(root, int(poisson["depth"])) if poisson.get("depth") else []
+    texture_size = (report.get("texture") or {}).get("size_px") or [0, 0]
     camera = spec.camera
     width, height = round(camera.width_px * size.scale), round(camera.height_px * size.scale)
     depth_width, depth_height = dense.get("depth_size_px") or [0, 0]
@@ -207,15 +256,21 @@ def measure_size(root: Path, size: Size) -> dict[str, Any]:
         "sparse_points": sfm.get("points"), "mean_track_length": sfm.get("mean_track_length"),
         "observations": (sfm.get("points") or 0) * (sfm.get("mean_track_length") or 0.0),
         **sfm_database_figures(root / "sfm" / "database.db"),
-        "sfm_timings_s": sfm.get("timings_s", {}),
+        "sub_timings_s": {"sfm": sfm.get("timings_s", {}), "mesh": poisson.get("timings_s", {}),
+                          "report": report.get("timings_s", {})},
         "dense_images": dense.get("images"), "depth_size_px": [depth_width, depth_height],
         "sweep_calls": len(planes), "planes_mean": float(np.mean([c for _, c in planes])) if planes else 0.0,
         "sweep_width_px": depth_width / 2, "plane_pixels_g": (sweep_work + refine_work) / 1e9,
         "fused_points": dense.get("points"), "point_spacing_m": dense.get("point_spacing_m"),
         "mesh_area_m2": mesh.get("area_m2"), "mesh_triangles": mesh.get("triangles"),
+        "poisson_depth": poisson.get("depth"), "poisson_cell_m": poisson.get("cell_m"),
+        "raw_triangles": poisson.get("raw_triangles", 0), "cleaned_triangles": poisson.get("cleaned_triangles", 0),
+        "decimated_from": poisson.get("decimated_from", 0),
+        "texels": texture_size[0] * texture_size[1], "report_mesh_triangles": report.get("mesh_triangles", 0),
         "segmented": segmentation.get("images"), "projected": projection.get("images"),
         "rays": projection.get("rays"), "cracks": projection.get("cracks"),
-        "wall_s": wall_s, "cpu_s": cpu_s, "simulate_s": simulate_s,
+        "poisson_probes": probes,
+        "wall_s": wall_s, "cpu_s": cpu_s, "speed_s": speed_s, "simulate_s": simulate_s,
         "load_before": load_before, "load_after": os.getloadavg(),
     }
     (root / "measure.json").write_text(json.dumps(result, indent=1))
@@ -245,16 +300,24 @@ class Component:
     """cluster: fans out over every node's cores (Ray tasks per image); node: the cores of the one node the
     stage task runs on; serial: one process (no gain from more cores than measured here); bands: SfM map."""
     gpu: str = ""
+    probes: Callable[[dict[str, Any]], list[tuple[list[float], float]]] | None = None
+    """Further (regressors, seconds) rows a size measured besides its run (the Poisson probes)."""
     """'cnn' (torch: depth sweep, segmentation CNN) or 'sift' (pycolmap-cuda extraction and matching)."""
 
 
-def _sfm_part(name: str) -> Callable[[dict[str, Any]], float]:
-    return lambda m: float(m["sfm_timings_s"].get(name, 0.0))
+def _part(stage: str, *names: str) -> Callable[[dict[str, Any]], float]:
+    """Seconds of the named sub-steps of ``stage`` (its stats.json ``timings_s``), summed."""
+    return lambda m: sum(float(m["sub_timings_s"][stage].get(name, 0.0)) for name in names)
 
 
-def _sfm_rest(m: dict[str, Any]) -> float:
-    parts = sum(float(m["sfm_timings_s"].get(k, 0.0)) for k in ("extract", "match", "map", "georegister"))
-    return max(0.0, m["wall_s"]["sfm"] - parts)
+def _rest(stage: str, *names: str) -> Callable[[dict[str, Any]], float]:
+    """Seconds of ``stage`` outside the named sub-steps (set-up, loading, writing)."""
+    return lambda m: max(0.0, m["wall_s"][stage] - _part(stage, *names)(m))
+
+
+SFM_PARTS = ("extract", "match", "map", "georegister")
+POISSON_PARTS = ("solve", "cleanup", "decimate")
+REPORT_TEXTURE, REPORT_MESH_PARTS = ("texture",), ("3d views", "decimate", "glb")
 
 
 def _stage(name: str) -> Callable[[dict[str, Any]], float]:
@@ -267,21 +330,36 @@ COMPONENTS = [
     Component("frames", "frames", ["raw images x MP"], lambda m: [m["raw_images"] * m["megapixels"]],
               _stage("frames"), "node"),
     Component("sfm.extract", "sfm", ["images", "images x SIFT MP"],
-              lambda m: [m["images"], m["images"] * m["sift_megapixels"]], _sfm_part("extract"), "node", "sift"),
+              lambda m: [m["images"], m["images"] * m["sift_megapixels"]], _part("sfm", "extract"), "node", "sift"),
     Component("sfm.match", "sfm", ["pairs", "pairs x (kp/1000)^2"],
-              lambda m: [m["pairs"], m["pairs"] * (m["keypoints_mean"] / 1e3) ** 2], _sfm_part("match"), "node",
+              lambda m: [m["pairs"], m["pairs"] * (m["keypoints_mean"] / 1e3) ** 2], _part("sfm", "match"), "node",
               "sift"),
     Component("sfm.map", "sfm", ["observations x N^0.3"],
-              lambda m: [m["observations"] * m["registered"] ** MAP_EXTRA_EXPONENT], _sfm_part("map"), "bands"),
-    Component("sfm.georegister", "sfm", ["images"], lambda m: [m["images"]], _sfm_part("georegister"), "serial"),
-    Component("sfm.rest", "sfm", ["images"], lambda m: [m["images"]], _sfm_rest, "serial"),
+              lambda m: [m["observations"] * m["registered"] ** MAP_EXTRA_EXPONENT], _part("sfm", "map"), "bands"),
+    Component("sfm.georegister", "sfm", ["images"], lambda m: [m["images"]], _part("sfm", "georegister"), "serial"),
+    Component("sfm.rest", "sfm", ["images"], lambda m: [m["images"]], _rest("sfm", *SFM_PARTS), "serial"),
     Component("dense", "dense", ["images", "G pixel-planes"], lambda m: [m["images"], m["plane_pixels_g"]],
               _stage("dense"), "cluster", "cnn"),
-    Component("mesh", "mesh", ["M fused points"], lambda m: [m["fused_points"] / 1e6], _stage("mesh"), "serial"),
+    Component("mesh.solve", "mesh", ["M fused points", "M raw triangles"],
+              lambda m: [m["fused_points"] / 1e6, m["raw_triangles"] / 1e6], _part("mesh", "solve"), "serial",
+              probes=lambda m: [([p["points"] / 1e6, p["raw_triangles"] / 1e6], p["solve_s"])
+                                for p in m.get("poisson_probes", [])]),
+    Component("mesh.cleanup", "mesh", ["M raw triangles"], lambda m: [m["raw_triangles"] / 1e6],
+              _part("mesh", "cleanup"), "serial"),
+    Component("mesh.decimate", "mesh", ["M triangles decimated"], lambda m: [m["decimated_from"] / 1e6],
+              _part("mesh", "decimate"), "serial"),
+    Component("mesh.rest", "mesh", ["M fused points", "M triangles"],
+              lambda m: [m["fused_points"] / 1e6, m["mesh_triangles"] / 1e6], _rest("mesh", *POISSON_PARTS), "serial"),
     Component("segmentation", "segmentation", ["images", "images x MP"],
               lambda m: [m["images"], m["images"] * m["megapixels"]], _stage("segmentation"), "cluster", "cnn"),
     Component("projection", "projection", ["images"], lambda m: [m["images"]], _stage("projection"), "serial"),
-    Component("report", "report", ["images"], lambda m: [m["images"]], _stage("report"), "serial"),
+    Component("report.texture", "report", ["images x MP", "M texels"],
+              lambda m: [m["images"] * m["megapixels"], m["texels"] / 1e6], _part("report", *REPORT_TEXTURE),
+              "serial"),
+    Component("report.mesh", "report", ["M mesh triangles"], lambda m: [m["report_mesh_triangles"] / 1e6],
+              _part("report", *REPORT_MESH_PARTS), "serial"),
+    Component("report.rest", "report", ["images"], lambda m: [m["images"]],
+              _rest("report", *REPORT_TEXTURE, *REPORT_MESH_PARTS), "serial"),
 ]
 
 
@@ -301,6 +379,9 @@ def fit_model(train: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     fits = {}
     for comp in COMPONENTS:
         rows, times = [comp.regressors(m) for m in train], [comp.time_s(m) for m in train]
+        for extra_rows, extra_time in (row for m in train for row in (comp.probes(m) if comp.probes else [])):
+            rows.append(extra_rows)
+            times.append(extra_time)
         a, b = fit_costs(rows, times)
         residuals = [t - a - float(np.dot(b, r)) for r, t in zip(rows, times, strict=True)]
         fits[comp.name] = {"a_s": a, "b_s": b, "max_abs_residual_s": float(np.max(np.abs(residuals)))}
@@ -333,11 +414,15 @@ def stage_parallelism(measured: list[dict[str, Any]]) -> dict[str, float]:
 def cpu_equivalent(measured: dict[str, Any], parallelism: dict[str, float]) -> dict[str, Any]:
     """``measured`` with its wall seconds replaced by CPU seconds / the stage's parallelism: the wall time of an
     uncontended run. On a shared machine a waiting process gathers wall time but no CPU time, so a fit to
-    these is not thrown by the other users' load; the sfm sub-steps share the stage's CPU by their wall."""
+    these is not thrown by the other users' load; a stage's sub-steps and the Poisson probes share its CPU by
+    their wall."""
     wall = {stage: measured["cpu_s"][stage] / parallelism[stage] for stage in STAGES}
-    factor = wall["sfm"] / measured["wall_s"]["sfm"] if measured["wall_s"]["sfm"] > 0 else 1.0
-    sfm_timings = {k: v * factor for k, v in measured["sfm_timings_s"].items()}
-    return {**measured, "wall_s": wall, "sfm_timings_s": sfm_timings}
+    factors = {stage: wall[stage] / measured["wall_s"][stage] if measured["wall_s"][stage] > 0 else 1.0
+               for stage in STAGES}
+    sub_timings = {stage: {k: v * factors[stage] for k, v in timings.items()}
+                   for stage, timings in measured["sub_timings_s"].items()}
+    probes = [{**p, "solve_s": p["solve_s"] * factors["mesh"]} for p in measured["poisson_probes"]]
+    return {**measured, "wall_s": wall, "sub_timings_s": sub_timings, "poisson_probes": probes}
 
 
 def check_size(fits: dict[str, dict[str, Any]], measured: dict[str, Any]) -> dict[str, Any]:
@@ -364,6 +449,9 @@ def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
     from flightplan.planner import make_plan
     from flightplan.spec import InspectionSpec
     from reconstruction.chunks import plan_chunks
+    from reconstruction.dense_stage import MeshOptions
+    from reconstruction.mesh.poisson import OCTREE_SCALE
+    from reports.stage import ReportOptions
 
     plan = make_plan(InspectionSpec.model_validate(TOWER_SPEC))
     camera = InspectionSpec.model_validate(TOWER_SPEC).camera
@@ -389,6 +477,21 @@ def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
     density = float(np.mean([m["fused_points"] * m["point_spacing_m"] ** 2 / m["mesh_area_m2"] for m in measured]))
     spacing_m = plan.derived.gsd_mm / 1000.0 / DENSE_DOWNSCALE
     area_m2 = 2 * math.pi * TOWER_SPEC["structure"]["base_radius_m"] * TOWER_SPEC["structure"]["height_m"]
+    # Poisson: the depth auto_depth gives (a cell of 3 point spacings, at most depth 11) over the tower's 130-m
+    # cube; raw triangles per cell^2 of imaged surface as measured, the clean-up's share of them as measured, and
+    # the decimation past max_triangles.
+    max_triangles = MeshOptions().max_triangles
+    extent_m = TOWER_SPEC["structure"]["height_m"] * OCTREE_SCALE
+    depth = int(np.clip(math.ceil(math.log2(extent_m / (3.0 * spacing_m))), 7, 11))
+    cell_m = extent_m / 2**depth
+    raw_per_cell = float(np.mean([m["raw_triangles"] * m["poisson_cell_m"] ** 2 / m["mesh_area_m2"] for m in measured]))
+    cleaned_share = float(np.mean([m["cleaned_triangles"] / m["raw_triangles"] for m in measured]))
+    raw_triangles = raw_per_cell * area_m2 / cell_m**2
+    cleaned = cleaned_share * raw_triangles
+    triangles = min(cleaned, max_triangles)
+    # The report's atlas: one texel per GSD over the surface, at most texture_max_px a side.
+    atlas_side = ReportOptions().texture_max_px
+    texels = min(atlas_side**2, area_m2 / (plan.derived.gsd_mm / 1000.0) ** 2)
     return {
         "raw_images": plan.derived.images, "images": plan.derived.stops, "registered": plan.derived.stops,
         "width_px": width, "height_px": height, "megapixels": width * height / 1e6, "sift_megapixels": sift_mp,
@@ -400,6 +503,9 @@ def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
         "fused_points": density * area_m2 / spacing_m**2, "surface_m2": area_m2, "point_spacing_m": spacing_m,
         # Open3D holds a cloud's points, normals and colours as float64: 72 bytes a point, in one process.
         "fused_cloud_gib": density * area_m2 / spacing_m**2 * 72 / 2**30,
+        "poisson_depth": depth, "poisson_cell_m": cell_m, "raw_triangles": raw_triangles,
+        "cleaned_triangles": cleaned, "decimated_from": cleaned if cleaned > max_triangles else 0.0,
+        "mesh_triangles": triangles, "report_mesh_triangles": triangles, "texels": texels,
         "gsd_mm": plan.derived.gsd_mm, "columns": plan.derived.columns, "rows": plan.derived.rows,
     }
 
@@ -483,6 +589,10 @@ def print_report(report: dict[str, Any]) -> None:
         per_mp = ", ".join(f"{s} {m['wall_s'][s] / (m['images'] * m['megapixels']):.2f}" for s in STAGES)
         cpu_per_image = ", ".join(f"{s} {m['cpu_s'][s] / m['images']:.2f}" for s in STAGES)
         print(f"{m['size']}: wall s/image: {per_image}\n  wall s/(image MP): {per_mp}\n  CPU s/image: {cpu_per_image}")
+        speeds = ", ".join(f"{s} {m['speed_s'][s] * 1e3:.0f}" for s in STAGES)
+        probes = ", ".join(f"depth {p['depth']}: {p['points']:,} points, {p['raw_triangles']:,} triangles, "
+                           f"{p['solve_s']:.1f} s" for p in m["poisson_probes"])
+        print(f"  speed probe ms: {speeds}\n  Poisson probes: {probes}")
     for target, analysis in report["analyses"].items():
         print(f"\n# Model on {TARGET_TITLES[target]}")
         print_analysis(report, analysis)
@@ -515,7 +625,8 @@ def print_analysis(report: dict[str, Any], analysis: dict[str, Any]) -> None:
           f"({tower['images']:,} selected frames into SfM; {len(tower['bands'])} SfM bands of "
           f"{min(tower['bands'])}-{max(tower['bands'])} images)")
     print(f"(fused cloud {tower['fused_points']:.3g} points at {tower['point_spacing_m'] * 1e3:.2f} mm: "
-          f"{tower['fused_cloud_gib']:,.0f} GiB in the one dense/mesh process; keypoints "
+          f"{tower['fused_cloud_gib']:,.0f} GiB in the one dense/mesh process; Poisson depth {tower['poisson_depth']}, "
+          f"{tower['poisson_cell_m'] * 100:.1f}-cm cells, {tower['raw_triangles']:.3g} raw triangles; keypoints "
           f"{tower['keypoints_mean']:,.0f} per image, {tower['pairs_per_image']:.1f} pairs per image, "
           f"{tower['planes']:.0f} sweep planes)")
     names = list(analysis["predictions"])
@@ -553,8 +664,11 @@ def run_size(work: Path, size: Size, reuse: bool) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-w", "--work", type=Path, default=Path("/tmp/towerscan-cost-model"))
-    parser.add_argument("--sizes", default="24@0.3,48@0.5,96@0.3,24@0.5", help="training sizes, STOPS@SCALE,...")
-    parser.add_argument("--check", default="72@0.4", help="the size that checks the fit ('' for none)")
+    # Three image scales, so that a per-image cost and a per-pixel one come apart; 72@0.4 is the one whose Poisson
+    # mesh went past max_triangles (2026-12-22), so the decimation is in the fit. The check size is new to it.
+    parser.add_argument("--sizes", default="24@0.3,48@0.5,96@0.3,24@0.5,72@0.4",
+                        help="training sizes, STOPS@SCALE,...")
+    parser.add_argument("--check", default="60@0.45", help="the size that checks the fit ('' for none)")
     parser.add_argument("--reuse", action="store_true", help="reuse sizes measured before in WORK")
     parser.add_argument("--efficiency", type=float, default=0.7,
                         help="parallel efficiency of image-parallel work beyond the 2 cores measured")
