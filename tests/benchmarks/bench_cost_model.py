@@ -28,7 +28,8 @@ one where a small job's time is mostly per-item overhead:
   triangles it starts from (only past ``max_triangles``), the rest (primitive fit, comparison, writing) with the
   points and the triangles; carried to the tower as points per point spacing^2 and raw triangles per octree
   cell^2 over its surface;
-- report: the texture with images x MP (each image is read once) and the atlas' texels, the mesh steps
+- report: the texture with images x MP (each image is read once) and the atlas' texels, fitted also on the GLB
+  mesh textured again from every 2nd and 4th image (``texture_probes``: the same atlas), the mesh steps
   (3-D views, decimation, GLB) with the mesh's triangles, the rest (map, PDF, exports) with the images;
 - segmentation: images, images x MP; projection, sfm georegister and the rest of sfm: images.
 
@@ -153,6 +154,38 @@ def poisson_probes(root: Path, depth: int) -> list[dict[str, float]]:
     return probes
 
 
+def texture_probes(root: Path) -> list[dict[str, float]]:
+    """The report's texture of the size's GLB mesh again from every 2nd and every 4th registered image: the same
+    atlas (its texels are set by the surface and the GSD) from half and a quarter of the images. In the sizes
+    the texels and the images' pixels grow together, so the sizes alone cannot tell the texture's cost per
+    image pixel (each image is read and sampled once) from its cost per texel."""
+    from core.workspace import Workspace
+    from pipeline.chain import report_job, report_views
+    from pipeline.job import load_job
+    from reports.inputs import load_inputs
+    from reports.meshes import decimate, load_mesh
+    from reports.stage import ReportOptions
+    from reports.texture import texture_mesh
+
+    options = ReportOptions()
+    inputs = load_inputs(root, report_job(load_job(root / "job.yaml")))
+    views = report_views(Workspace(root)) or {}
+    if inputs.mesh_path is None or not views:
+        return []
+    small = decimate(load_mesh(inputs.mesh_path), options.glb_max_triangles)
+    names = sorted(views)
+    probes = []
+    for step in (2, 4):
+        subset = {name: views[name] for name in names[::step]}
+        begin = time.perf_counter()
+        texture = texture_mesh(small.vertices, small.faces, small.vertex_normals, subset, inputs.image_path,
+                               inputs.gsd_mm, options.texture_max_px)
+        if texture is not None:
+            probes.append({"images": len(subset), "texels": texture.size[0] * texture.size[1],
+                           "texture_s": time.perf_counter() - begin})
+    return probes
+
+
 def write_scene(path: Path) -> Path:
     """The packaged tower section with its region widened to ``SCENE_AZIMUTH_DEG`` (same cracks, surface)."""
     from workflows.demo import packaged_scene
@@ -241,6 +274,7 @@ def measure_size(root: Path, size: Size) -> dict[str, Any]:
     segmentation, projection, report = stats("segmentation"), stats("projection"), stats("report")
     poisson = mesh.get("poisson", {})
     probes = poisson_probes(root, int(poisson["depth"])) if poisson.get("depth") else []
+    textures = texture_probes(root)
     texture_size = (report.get("texture") or {}).get("size_px") or [0, 0]
     camera = spec.camera
     width, height = round(camera.width_px * size.scale), round(camera.height_px * size.scale)
@@ -269,7 +303,7 @@ def measure_size(root: Path, size: Size) -> dict[str, Any]:
         "texels": texture_size[0] * texture_size[1], "report_mesh_triangles": report.get("mesh_triangles", 0),
         "segmented": segmentation.get("images"), "projected": projection.get("images"),
         "rays": projection.get("rays"), "cracks": projection.get("cracks"),
-        "poisson_probes": probes,
+        "poisson_probes": probes, "texture_probes": textures,
         "wall_s": wall_s, "cpu_s": cpu_s, "speed_s": speed_s, "simulate_s": simulate_s,
         "load_before": load_before, "load_after": os.getloadavg(),
     }
@@ -355,7 +389,8 @@ COMPONENTS = [
     Component("projection", "projection", ["images"], lambda m: [m["images"]], _stage("projection"), "serial"),
     Component("report.texture", "report", ["images x MP", "M texels"],
               lambda m: [m["images"] * m["megapixels"], m["texels"] / 1e6], _part("report", *REPORT_TEXTURE),
-              "serial"),
+              "serial", probes=lambda m: [([p["images"] * m["megapixels"], p["texels"] / 1e6], p["texture_s"])
+                                          for p in m.get("texture_probes", [])]),
     Component("report.mesh", "report", ["M mesh triangles"], lambda m: [m["report_mesh_triangles"] / 1e6],
               _part("report", *REPORT_MESH_PARTS), "serial"),
     Component("report.rest", "report", ["images"], lambda m: [m["images"]],
@@ -422,7 +457,9 @@ def cpu_equivalent(measured: dict[str, Any], parallelism: dict[str, float]) -> d
     sub_timings = {stage: {k: v * factors[stage] for k, v in timings.items()}
                    for stage, timings in measured["sub_timings_s"].items()}
     probes = [{**p, "solve_s": p["solve_s"] * factors["mesh"]} for p in measured["poisson_probes"]]
-    return {**measured, "wall_s": wall, "sub_timings_s": sub_timings, "poisson_probes": probes}
+    textures = [{**p, "texture_s": p["texture_s"] * factors["report"]} for p in measured.get("texture_probes", [])]
+    return {**measured, "wall_s": wall, "sub_timings_s": sub_timings, "poisson_probes": probes,
+            "texture_probes": textures}
 
 
 def check_size(fits: dict[str, dict[str, Any]], measured: dict[str, Any]) -> dict[str, Any]:
@@ -592,7 +629,9 @@ def print_report(report: dict[str, Any]) -> None:
         speeds = ", ".join(f"{s} {m['speed_s'][s] * 1e3:.0f}" for s in STAGES)
         probes = ", ".join(f"depth {p['depth']}: {p['points']:,} points, {p['raw_triangles']:,} triangles, "
                            f"{p['solve_s']:.1f} s" for p in m["poisson_probes"])
-        print(f"  speed probe ms: {speeds}\n  Poisson probes: {probes}")
+        textures = ", ".join(f"{p['images']} images: {p['texture_s']:.1f} s" for p in m.get("texture_probes", []))
+        print(f"  speed probe ms: {speeds}\n  Poisson probes: {probes}\n  texture probes ({m['texels']:,} texels): "
+              f"{textures}")
     for target, analysis in report["analyses"].items():
         print(f"\n# Model on {TARGET_TITLES[target]}")
         print_analysis(report, analysis)
