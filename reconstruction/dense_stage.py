@@ -42,6 +42,8 @@ MESH_STATS_SCHEMA = "towerscan.mesh-stats/1"
 Positive = Annotated[float, Field(gt=0)]
 DEFAULT_POISSON_DEPTH = 9
 """Octree depth when the point spacing is unknown (a ~1 m^2 section then gets ~4 mm cells)."""
+POISSON_CELL_SPACINGS = 3.0
+"""The Poisson octree's finest cell, in fused-point spacings (``auto_depth``; at most depth 11)."""
 
 
 class DenseOptions(TorchDepthOptions):
@@ -192,7 +194,8 @@ def _poisson_mesh(cloud_path: Path, spacing_m: float | None, options: MeshOption
     """Poisson, density trim, floaters, small holes, decimation; the steps' figures go into ``stats``."""
     begin = time.perf_counter()
     cloud = o3d.io.read_point_cloud(str(cloud_path))
-    depth = options.depth or (auto_depth(cloud, 3.0 * spacing_m) if spacing_m else DEFAULT_POISSON_DEPTH)
+    depth = options.depth or (auto_depth(cloud, POISSON_CELL_SPACINGS * spacing_m) if spacing_m
+                              else DEFAULT_POISSON_DEPTH)
     mesh, densities = poisson(cloud, depth, cpu_threads(options.num_threads))
     # The steps' times apart: the solve grows with the points and the octree, the clean-up with the raw
     # triangles, and the decimation only runs past max_triangles (the cost model fits each on its own).

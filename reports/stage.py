@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
+import trimesh
 from pydantic import BaseModel, ConfigDict, Field
 
 from core.atomic import atomic_dir, write_bytes_atomic, write_json_atomic
@@ -28,7 +29,7 @@ from reports.meshes import decimate, load_mesh, vertex_colours
 from reports.pdf import ReportContent, write_pdf
 from reports.rating import severity_key
 from reports.spec import ReportJob
-from reports.texture import View, texture_mesh
+from reports.texture import Texture, View, texture_mesh
 from reports.views3d import views_figure
 
 log = logging.getLogger("towerscan.report")
@@ -132,8 +133,7 @@ def write_report(inputs: ReportInputs, out_dir: Path, options: ReportOptions,
     start = _timed("decimate", timings, start)
     texture = None
     if small is not None and options.texture and views:
-        texture = texture_mesh(small.vertices, small.faces, small.vertex_normals, views, inputs.image_path, gsd,
-                               options.texture_max_px)
+        texture = glb_texture(small, views, inputs, options)
         if texture is None:
             inputs.missing.append("texture: none of the registered images was found; model.glb is not textured")
         start = _timed("texture", timings, start)
@@ -164,6 +164,14 @@ def report_inputs(workspace_dir: Path, job: ReportJob | None, options: ReportOpt
     """What the report of a workspace reads, as :func:`report` loads it (the review page reads the same)."""
     root = Path(workspace_dir)
     return load_inputs(root, job=job, plan_path=_resolve(options.plan, root), edit_cracks=edit_cracks)
+
+
+def glb_texture(small: trimesh.Trimesh, views: dict[str, View], inputs: ReportInputs,
+                options: ReportOptions) -> Texture | None:
+    """The photo texture of model.glb's mesh ``small`` from ``views``, texels at the inputs' GSD (None when no view
+    has an image): what :func:`write_report` puts in model.glb."""
+    return texture_mesh(small.vertices, small.faces, small.vertex_normals, views, inputs.image_path, inputs.gsd_mm,
+                        options.texture_max_px)
 
 
 def report(workspace_dir: Path, job: ReportJob | None, options: ReportOptions, out_dir: Path | None = None,

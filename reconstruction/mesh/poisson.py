@@ -25,9 +25,14 @@ def octree_extent_m(cloud: o3d.geometry.PointCloud) -> float:
     return float(np.max(cloud.get_max_bound() - cloud.get_min_bound())) * OCTREE_SCALE
 
 
-def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float, lowest: int = 7, highest: int = 11) -> int:
+def octree_depth(extent_m: float, cell_m: float, lowest: int = 7, highest: int = 11) -> int:
+    """The octree depth whose finest cell is about ``cell_m`` in a cube of edge ``extent_m``."""
+    return int(np.clip(math.ceil(math.log2(max(extent_m / cell_m, 2.0))), lowest, highest))
+
+
+def auto_depth(cloud: o3d.geometry.PointCloud, cell_m: float) -> int:
     """The octree depth whose finest cell is about ``cell_m`` over the cloud's bounding box."""
-    return int(np.clip(math.ceil(math.log2(max(octree_extent_m(cloud) / cell_m, 2.0))), lowest, highest))
+    return octree_depth(octree_extent_m(cloud), cell_m)
 
 
 def poisson(cloud: o3d.geometry.PointCloud, depth: int, num_threads: int = -1) -> tuple[o3d.geometry.TriangleMesh,

@@ -164,8 +164,7 @@ def texture_probes(root: Path) -> list[dict[str, float]]:
     from pipeline.job import load_job
     from reports.inputs import load_inputs
     from reports.meshes import decimate, load_mesh
-    from reports.stage import ReportOptions
-    from reports.texture import texture_mesh
+    from reports.stage import ReportOptions, glb_texture
 
     options = ReportOptions()
     inputs = load_inputs(root, report_job(load_job(root / "job.yaml")))
@@ -178,8 +177,7 @@ def texture_probes(root: Path) -> list[dict[str, float]]:
     for step in (2, 4):
         subset = {name: views[name] for name in names[::step]}
         begin = time.perf_counter()
-        texture = texture_mesh(small.vertices, small.faces, small.vertex_normals, subset, inputs.image_path,
-                               inputs.gsd_mm, options.texture_max_px)
+        texture = glb_texture(small, subset, inputs, options)
         if texture is not None:
             probes.append({"images": len(subset), "texels": texture.size[0] * texture.size[1],
                            "texture_s": time.perf_counter() - begin})
@@ -377,7 +375,7 @@ COMPONENTS = [
     Component("mesh.solve", "mesh", ["M fused points", "M raw triangles"],
               lambda m: [m["fused_points"] / 1e6, m["raw_triangles"] / 1e6], _part("mesh", "solve"), "serial",
               probes=lambda m: [([p["points"] / 1e6, p["raw_triangles"] / 1e6], p["solve_s"])
-                                for p in m.get("poisson_probes", [])]),
+                                for p in m["poisson_probes"]]),
     Component("mesh.cleanup", "mesh", ["M raw triangles"], lambda m: [m["raw_triangles"] / 1e6],
               _part("mesh", "cleanup"), "serial"),
     Component("mesh.decimate", "mesh", ["M triangles decimated"], lambda m: [m["decimated_from"] / 1e6],
@@ -390,7 +388,7 @@ COMPONENTS = [
     Component("report.texture", "report", ["images x MP", "M texels"],
               lambda m: [m["images"] * m["megapixels"], m["texels"] / 1e6], _part("report", *REPORT_TEXTURE),
               "serial", probes=lambda m: [([p["images"] * m["megapixels"], p["texels"] / 1e6], p["texture_s"])
-                                          for p in m.get("texture_probes", [])]),
+                                          for p in m["texture_probes"]]),
     Component("report.mesh", "report", ["M mesh triangles"], lambda m: [m["report_mesh_triangles"] / 1e6],
               _part("report", *REPORT_MESH_PARTS), "serial"),
     Component("report.rest", "report", ["images"], lambda m: [m["images"]],
@@ -457,7 +455,7 @@ def cpu_equivalent(measured: dict[str, Any], parallelism: dict[str, float]) -> d
     sub_timings = {stage: {k: v * factors[stage] for k, v in timings.items()}
                    for stage, timings in measured["sub_timings_s"].items()}
     probes = [{**p, "solve_s": p["solve_s"] * factors["mesh"]} for p in measured["poisson_probes"]]
-    textures = [{**p, "texture_s": p["texture_s"] * factors["report"]} for p in measured.get("texture_probes", [])]
+    textures = [{**p, "texture_s": p["texture_s"] * factors["report"]} for p in measured["texture_probes"]]
     return {**measured, "wall_s": wall, "sub_timings_s": sub_timings, "poisson_probes": probes,
             "texture_probes": textures}
 
@@ -486,8 +484,8 @@ def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
     from flightplan.planner import make_plan
     from flightplan.spec import InspectionSpec
     from reconstruction.chunks import plan_chunks
-    from reconstruction.dense_stage import MeshOptions
-    from reconstruction.mesh.poisson import OCTREE_SCALE
+    from reconstruction.dense_stage import POISSON_CELL_SPACINGS, MeshOptions
+    from reconstruction.mesh.poisson import OCTREE_SCALE, octree_depth
     from reports.stage import ReportOptions
 
     plan = make_plan(InspectionSpec.model_validate(TOWER_SPEC))
@@ -519,7 +517,7 @@ def tower_features(measured: list[dict[str, Any]]) -> dict[str, Any]:
     # the decimation past max_triangles.
     max_triangles = MeshOptions().max_triangles
     extent_m = TOWER_SPEC["structure"]["height_m"] * OCTREE_SCALE
-    depth = int(np.clip(math.ceil(math.log2(extent_m / (3.0 * spacing_m))), 7, 11))
+    depth = octree_depth(extent_m, POISSON_CELL_SPACINGS * spacing_m)
     cell_m = extent_m / 2**depth
     raw_per_cell = float(np.mean([m["raw_triangles"] * m["poisson_cell_m"] ** 2 / m["mesh_area_m2"] for m in measured]))
     cleaned_share = float(np.mean([m["cleaned_triangles"] / m["raw_triangles"] for m in measured]))
@@ -629,7 +627,7 @@ def print_report(report: dict[str, Any]) -> None:
         speeds = ", ".join(f"{s} {m['speed_s'][s] * 1e3:.0f}" for s in STAGES)
         probes = ", ".join(f"depth {p['depth']}: {p['points']:,} points, {p['raw_triangles']:,} triangles, "
                            f"{p['solve_s']:.1f} s" for p in m["poisson_probes"])
-        textures = ", ".join(f"{p['images']} images: {p['texture_s']:.1f} s" for p in m.get("texture_probes", []))
+        textures = ", ".join(f"{p['images']} images: {p['texture_s']:.1f} s" for p in m["texture_probes"])
         print(f"  speed probe ms: {speeds}\n  Poisson probes: {probes}\n  texture probes ({m['texels']:,} texels): "
               f"{textures}")
     for target, analysis in report["analyses"].items():
