@@ -23,6 +23,7 @@ import yaml
 from core.atomic import write_text_atomic
 from core.errors import StageFailed, UserError
 from core.fanout import fan_out
+from core.stats import mad_sigma
 from core.workspace import Workspace
 from core.yamlio import read_yaml
 from flightplan.plan_stage import plan_inspection
@@ -123,36 +124,93 @@ def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
     means = [abs(r["mean_width_rel_err"]) for r in found if "mean_width_rel_err" in r]
     row["mean_width_err"] = float(np.median(means)) if means else None
     row["width_over_1_5x"] = sum(1 for r in result["cracks"] if r.get("max_width_rel_err", 0.0) > 0.5)
-    row |= _rating_figures(result, Workspace(workspace))
+    row["crack_widths"] = crack_width_rows(result, Workspace(workspace))
+    row |= _rating_figures(row["crack_widths"])
     row["false_positives"] = result["false_positives"]
     row["found_fraction"] = {r["truth_id"]: r["found_fraction"] for r in result["cracks"]}
     return row
 
 
-def _rating_figures(result: dict[str, Any], ws: Workspace) -> dict[str, float | int | None]:
-    """Over the found cracks: the share rated in the truth's class, how many below resolution were rated
-    above it, the share whose ``below_resolution`` flag is right; as a report rates a crack (its widest
-    detection's rated width, the default classes)."""
+def crack_width_rows(result: dict[str, Any], ws: Workspace) -> list[dict[str, Any]]:
+    """Per found crack, its widths and rating as a report gives them (its widest detection's rated width,
+    the default classes): true and detected max, the relative errors of max and mean, true and rated class,
+    whether it is flagged below resolution and whether that flag is right (true max under the job's
+    ``width_floor_mm``)."""
     document = json.loads(ws.cracks_json.read_text(encoding="utf-8"))
     by_id = {str(c["id"]): c for c in document.get("cracks", [])}
     gsd_mm = float(document.get("gsd_mm") or result.get("gsd_mm") or 0.0)
     floor_mm = float(document.get("width_floor_mm") or gsd_mm)
     classes = width_classes()
-    right = above = flags = total = 0
+    rows = []
     for row in result["cracks"]:
         mine = [by_id[i] for i in row["detected_ids"] if i in by_id]
         if not mine:
             continue
-        total += 1
-        true_class = classify(float(row["max_width_mm"]), classes).number
-        rated = max((crack_class(c, classes, gsd_mm) for c in mine), key=lambda c: c.number).number
-        right += int(rated == true_class)
         unresolved = any(c.get("below_resolution") for c in mine)
-        above += int(unresolved and rated > true_class)
-        flags += int(unresolved == (float(row["max_width_mm"]) < floor_mm))
-    if not total:
+        rows.append({"truth_id": row["truth_id"], "gsd_mm": gsd_mm, "true_max_mm": float(row["max_width_mm"]),
+                     "detected_max_mm": row.get("detected_max_width_mm"),
+                     "max_width_rel_err": row.get("max_width_rel_err"),
+                     "mean_width_rel_err": row.get("mean_width_rel_err"),
+                     "true_class": classify(float(row["max_width_mm"]), classes).number,
+                     "rated_class": max((crack_class(c, classes, gsd_mm) for c in mine),
+                                        key=lambda c: c.number).number,
+                     "below_resolution": unresolved,
+                     "below_resolution_right": unresolved == (float(row["max_width_mm"]) < floor_mm)})
+    return rows
+
+
+def _rating_figures(cracks: list[dict[str, Any]]) -> dict[str, float | int | None]:
+    """Over a scene's found cracks (:func:`crack_width_rows`): the share rated in the truth's class, how many
+    below resolution were rated above it, the share whose ``below_resolution`` flag is right."""
+    if not cracks:
         return {"class_right": None, "class_above_unresolved": None, "below_resolution_right": None}
-    return {"class_right": right / total, "class_above_unresolved": above, "below_resolution_right": flags / total}
+    return {"class_right": float(np.mean([c["rated_class"] == c["true_class"] for c in cracks])),
+            "class_above_unresolved": sum(c["below_resolution"] and c["rated_class"] > c["true_class"]
+                                          for c in cracks),
+            "below_resolution_right": float(np.mean([c["below_resolution_right"] for c in cracks]))}
+
+
+CRACK_FIGURES = ("cracks_found", "cracks_width_scored", "max_within_20pct", "mean_within_15pct", "over_1_5x",
+                 "class_right", "class_above_unresolved", "below_resolution_right")
+"""Issue 19's must-show, pooled over every found crack of every scene: of those at least ``WIDTH_MIN_GSD``
+wide, the share whose max width is within 20 % and whose mean is within 15 %; over all found cracks, how
+many were reported above 1.5 times their true max, the share rated in the true class, how many flagged
+below resolution were rated above it, and the share whose flag is right."""
+
+
+ERROR_BANDS_PX = (0.5, 1.0, 2.0, float("inf"))
+"""Upper ends of the bands of a crack's measured max width (px) that :func:`width_error_by_band` reports:
+those of ``projection.measure.CALIBRATED_WIDTH_ERROR``, which a run on calibration seeds sets."""
+
+
+def width_error_by_band(rows: list[dict[str, Any]]) -> list[dict[str, float | int | None]]:
+    """Per band of measured max width in pixels (:data:`ERROR_BANDS_PX`), over every found crack of every
+    scene row: how many, and the relative error of their max width as one robust sigma (1.4826 times the
+    median absolute error about zero), the chain's calibrated error at that width."""
+    cracks = [c for row in rows for c in row.get("crack_widths") or [] if c["max_width_rel_err"] is not None
+              and c["gsd_mm"] > 0]
+    bands, lower = [], 0.0
+    for upper in ERROR_BANDS_PX:
+        errors = [c["max_width_rel_err"] for c in cracks if lower < c["detected_max_mm"] / c["gsd_mm"] <= upper]
+        bands.append({"upper_px": upper, "cracks": len(errors),
+                      "sigma": mad_sigma(np.array(errors)) if errors else None})
+        lower = upper
+    return bands
+
+
+def pooled_crack_figures(rows: list[dict[str, Any]]) -> dict[str, float | int | None]:
+    """:data:`CRACK_FIGURES` over the ``crack_widths`` of every scene row."""
+    cracks = [c for row in rows for c in row.get("crack_widths") or []]
+    scored = [c for c in cracks if c["max_width_rel_err"] is not None and c["true_max_mm"] >= WIDTH_MIN_GSD
+              * c["gsd_mm"]]
+    means = [c for c in scored if c["mean_width_rel_err"] is not None]
+    return {"cracks_found": len(cracks), "cracks_width_scored": len(scored),
+            "max_within_20pct": float(np.mean([abs(c["max_width_rel_err"]) <= 0.20 for c in scored]))
+            if scored else None,
+            "mean_within_15pct": float(np.mean([abs(c["mean_width_rel_err"]) <= 0.15 for c in means]))
+            if means else None,
+            "over_1_5x": sum(1 for c in cracks if (c["max_width_rel_err"] or 0.0) > 0.5),
+            **_rating_figures(cracks)}
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
@@ -248,6 +306,7 @@ def run_random_benchmark(seeds: list[int], root: Path, options: RandomSceneOptio
         rows.append(row)
     document = {"benchmark": "random_scenes", "scale": options.scale, "seeds": seeds,
                 "options": options.model_dump(mode="json"), "scenes": rows, "summary": summarise(rows),
+                "cracks": pooled_crack_figures(rows), "width_error_by_band": width_error_by_band(rows),
                 "ablations": {}}
     rows_of = dict(ablations or {})
     if rerun_from:
@@ -256,6 +315,8 @@ def run_random_benchmark(seeds: list[int], root: Path, options: RandomSceneOptio
         log.info("ablation: %s", name)
         ablated = run_ablation(prepared, batch_dir, name, stages, root,
                                rerun_from=rerun_from if not stages else None)
-        document["ablations"][name] = {"stages": stages, "scenes": ablated, "summary": summarise(ablated)}
+        document["ablations"][name] = {"stages": stages, "scenes": ablated, "summary": summarise(ablated),
+                                       "cracks": pooled_crack_figures(ablated),
+                                       "width_error_by_band": width_error_by_band(ablated)}
     write_text_atomic(Path(root) / "random_scenes.json", json.dumps(document, indent=2) + "\n")
     return document

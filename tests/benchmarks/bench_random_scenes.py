@@ -1,7 +1,7 @@
 """Benchmark: the whole chain on random scenes nobody tuned on (issue 22); median and worst of each figure.
 
 usage: python tests/benchmarks/bench_random_scenes.py [OUT.json] [-n 12] [--seeds S,S,...] [--scale 0.5]
-       [-w WORK] [--max-parallel N] [--executor local|ray] [--address ADDR] [--no-distractors]
+       [--gsd-mm LO,HI] [-w WORK] [--max-parallel N] [--executor local|ray] [--address ADDR] [--no-distractors]
        [--ablations all|NAME,NAME...] [--reuse --rerun-from STAGE]
 
 Every run draws ``-n`` new seeds (printed first) unless ``--seeds`` names them; a scene is
@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 
 from simulator.random_scene import RandomSceneOptions, new_seed
-from workflows.random_bench import ABLATIONS, SCENE_FIGURES, run_random_benchmark
+from workflows.random_bench import ABLATIONS, CRACK_FIGURES, SCENE_FIGURES, run_random_benchmark
 
 COLUMNS = {"recall": "recall", "precision": "prec", "duplicates_resolvable": "dup", "length_rel_err_mean": "len_err",
            "width_rel_err_mean": "wid_err", "localization_mm_mean": "loc_mm", "distractors_reported": "distr",
@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-n", "--scenes", type=int, default=12)
     parser.add_argument("--seeds", type=lambda text: [int(s) for s in text.split(",")], default=None)
     parser.add_argument("--scale", type=float, default=0.5)
+    parser.add_argument("--gsd-mm", type=lambda text: tuple(float(v) for v in text.split(",")), default=None,
+                        help="range the scenes' GSD is drawn from (default: RandomSceneOptions.gsd_mm)")
     parser.add_argument("-w", "--work", type=Path, default=None)
     parser.add_argument("--max-parallel", type=int, default=1)
     parser.add_argument("--executor", choices=["local", "ray"], default="local")
@@ -67,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         seeds = [new_seed() for _ in range(args.scenes)]
     print("seeds: " + ",".join(str(s) for s in seeds), flush=True)
-    options = RandomSceneOptions(scale=args.scale, distractors=not args.no_distractors)
+    options = RandomSceneOptions(scale=args.scale, distractors=not args.no_distractors,
+                                 **({"gsd_mm": args.gsd_mm} if args.gsd_mm else {}))
     with tempfile.TemporaryDirectory(prefix="bench_random_") as scratch:
         work = args.work or Path(scratch)
         document = run_random_benchmark(seeds, work, options, max_parallel=args.max_parallel,
@@ -88,6 +91,15 @@ def main(argv: list[str] | None = None) -> int:
                               *((n, a["summary"]) for n, a in document["ablations"].items())]:
             print(f"{name:<30}" + "".join(f"{_cell(summary[k]['median']) + '/' + _cell(summary[k]['worst']):>13}"
                                           for k in SCENE_FIGURES))
+    print(f"\n{'per crack, all scenes':<30}" + "".join(f"{name:>14}" for name in CRACK_FIGURES))
+    for name, pooled in [("baseline", document["cracks"]),
+                         *((n, a["cracks"]) for n, a in document["ablations"].items())]:
+        print(f"{name:<30}" + "".join(f"{_cell(pooled[k]):>14}" for k in CRACK_FIGURES))
+    print(f"\n{'max-width error by its px':<30}" + "".join(f"{'<= ' + _cell(b['upper_px']) + ' px':>16}"
+                                                         for b in document["width_error_by_band"]))
+    for name, bands in [("baseline", document["width_error_by_band"]),
+                        *((n, a["width_error_by_band"]) for n, a in document["ablations"].items())]:
+        print(f"{name:<30}" + "".join(f"{_cell(b['sigma']) + ' (' + str(b['cracks']) + ')':>16}" for b in bands))
     args.out.write_text(json.dumps(document, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0
