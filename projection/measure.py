@@ -5,9 +5,10 @@ are weighted by length like the simulator's truth (mean = integral of w ds / L; 
 and p95 of w sampled every 0.1 mm), but computed here independently of it, so that an
 error in either shows up in the evaluation instead of cancelling out.
 
-The maximum width is the widest stretch of crack at least ``MAX_WIDTH_RUN_GSD`` long,
-by that stretch's median (issue 19): one sample at a junction, a branch point, a stain
-or a spall, or one bad profile, does not set the class a structure is rated by.
+The maximum width is that of the widest stretch of crack ``SUSTAINED_RUN_GSD`` long, by
+the width it holds along four fifths of it (``geometry.polylines.sustained_max``, the pair
+route's rule too; issue 19): one sample at a junction, a branch point, a stain or a
+spall, or one bad profile, does not set the class a structure is rated by.
 """
 
 from __future__ import annotations
@@ -17,15 +18,12 @@ import math
 import numpy as np
 
 from geometry.chart import chart_for
-from geometry.polylines import arc_length
+from geometry.polylines import SUSTAINED_RUN_GSD, arc_length, sustained_max
 from geometry.specs import BoxSpec, CylinderSpec, FrustumSpec
 from geometry.structures import box_face_index
 from projection.merge import MergedCrack
 
 StructureSpec = CylinderSpec | FrustumSpec | BoxSpec
-MAX_WIDTH_RUN_GSD = 10.0
-"""Shortest run of crack (in GSD) whose median width may be the crack's maximum: ten pixels of crack are
-ten independent profiles in every image, so a single outlier moves the median by at most one rank."""
 CALIBRATED_WIDTH_ERROR = ((0.5, 2.9), (1.0, 0.54), (2.0, 0.35), (float("inf"), 0.21))
 """(widths up to this many px, relative error of a crack's max width, one sigma) through the whole chain with
 the ``auto`` method: 1.4826 times the median absolute error of the 17 found cracks of six random scenes
@@ -97,24 +95,6 @@ def location(structure: StructureSpec | None, point: np.ndarray) -> dict[str, fl
     return chart.location(face, float(hits.c1[0]), float(hits.c2[0]))
 
 
-def sustained_max(samples: list[np.ndarray], run_mm: float) -> float:
-    """The largest median width over any ``run_mm`` of a path (samples every ``SAMPLE_STEP_MM``), over all paths.
-
-    A path shorter than the run gives its own median.
-    """
-    best = 0.0
-    window = max(1, int(round(run_mm / SAMPLE_STEP_MM)))
-    for widths in samples:
-        if len(widths) == 0:
-            continue
-        if len(widths) <= window:
-            best = max(best, float(np.median(widths)))
-            continue
-        runs = np.lib.stride_tricks.sliding_window_view(widths, window)[:: max(1, window // 10)]
-        best = max(best, float(np.median(runs, axis=1).max()))
-    return best
-
-
 def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | None, gsd_mm: float,
                  seen_in: list[str], floor_mm: float | None = None) -> dict:
     """One entry of ``cracks.json``; ``floor_mm`` is the narrowest width the job's width method resolves
@@ -136,7 +116,8 @@ def crack_record(crack_id: str, crack: MergedCrack, structure: StructureSpec | N
         sampled.append(np.interp(at[on_seen], s, widths) if s[-1] > SAMPLE_STEP_MM else widths)
     length, area = float(sum(lengths)), float(sum(areas))
     samples = np.concatenate(sampled)
-    max_width = sustained_max(sampled, MAX_WIDTH_RUN_GSD * gsd_mm)
+    max_width = max((sustained_max(widths, SAMPLE_STEP_MM, SUSTAINED_RUN_GSD * gsd_mm)
+                     for widths in sampled), default=0.0)
     s_main = arc_length(crack.main) * 1000.0
     middle = crack.main[int(np.searchsorted(s_main, s_main[-1] / 2.0))] if len(crack.main) else crack.main[0]
     # Width uncertainty (issue 19): the spread of the per-image widths about the polyline's, and the

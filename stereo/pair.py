@@ -18,7 +18,7 @@ The method of seed 000 ("binocular vision-based crack measurement"), on this pro
    (seed 000), written as ``cracks.json`` (``towerscan.cracks/1``, ``frame: "camera"``: the left camera's
    frame, metres, x right, y down, z forward); skeleton pieces that meet at a junction, or face each other
    across a gap the segmentation left, are one crack (:mod:`stereo.strands`), and its max width is that of
-   its widest stretch of 10 GSD (:func:`sustained_max`).
+   its widest stretch of 10 GSD (:func:`sustained_max_along`).
 
 Pixel conventions: features use COLMAP's (pixel centre at +0.5), OpenCV's calibration its own (centre at
 integer coordinates); skeleton and edge points are shifted by −0.5 before they are undistorted.
@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from core.atomic import write_json_atomic
 from core.errors import UserError
 from core.models import Strict
-from geometry.polylines import arc_length, resample
+from geometry.polylines import SUSTAINED_HELD, SUSTAINED_RUN_GSD, arc_length, resample, sustained_max
 from segmentation.io import read_gray
 from segmentation.model import fuse_for_inference, load_checkpoint, resolve_device
 from segmentation.segment import SegmentConfig, segment_image
@@ -98,16 +98,13 @@ class PairOptions(Strict):
     smooth_window: Annotated[int, Field(ge=1)] = 7
     """Moving average along the skeleton before it is projected: an 8-connected pixel path zig-zags, and its
     length through the pixel centres is up to 8 % too long on a straight crack at 22.5°."""
-    max_width_run_gsd: Annotated[float, Field(gt=0)] = 10.0
+    max_width_run_gsd: Annotated[float, Field(gt=0)] = SUSTAINED_RUN_GSD
     """The max width is that of the widest stretch of crack this many ground pixels long (GSD: depth over the
-    focal length, along the path): the flight pipeline's run (``projection.measure.MAX_WIDTH_RUN_GSD``), ten
+    focal length, along the path): the flight pipeline's run (``geometry.polylines.SUSTAINED_RUN_GSD``), ten
     independent profiles whatever the distance."""
-    max_width_held: Annotated[float, Field(gt=0, le=1)] = 0.8
-    """A stretch's width is the width it holds along this share of its length (its 20th percentile, of about
-    ten profiles): one or two profiles that fall short (a dropout) do not lower it, and a wide spot (a pore
-    or a junction beside the crack, a bad profile) must cover four fifths of the run to set it. The median
-    would let a spot of half the run through: at 1 m a 2-mm pore of the concrete touching a crack is 3 to 6
-    GSD (a 2-mm spot 1.7 mm long set a 0.76-mm crack's max at 1.07 mm on calibration seed 4242 at 0.36 mm GSD)."""
+    max_width_held: Annotated[float, Field(gt=0, le=1)] = SUSTAINED_HELD
+    """A stretch's width is the width it holds along this share of its length (``SUSTAINED_HELD``, the
+    flight's too): a wide spot must cover four fifths of the run to set the max."""
     gaps: GapRule | None = GapRule()
     """Skeleton pieces in line across a gap are one crack (:mod:`stereo.strands`); None: junctions only."""
     seed: int = 0
@@ -375,25 +372,19 @@ def measure_path(segment: Segment, pairs: list[WidthPair], surface: Surface, rig
 
 
 RUN_SAMPLES = 20
-"""Width samples per run of :func:`sustained_max` (its resolution along the crack: a twentieth of the run)."""
+"""Width samples per run of :func:`sustained_max_along` (its resolution along the crack: a twentieth of the run)."""
 
 
-def sustained_max(arc_mm: np.ndarray, widths: np.ndarray, run_mm: float, held: float) -> float:
-    """The width of the widest stretch ``run_mm`` long of a path whose widths (N) are at stations ``arc_mm``
-    (N, increasing) along it: the largest, over the stretches, of the width each holds along the share
-    ``held`` of its length (the ``1 - held`` quantile); that of the whole path where it is no longer than the run.
-
-    The widths are resampled evenly along the path first, so that a stretch weighs the crack by length, not
-    by how closely the skeleton's points lie (a diagonal step is 1.4 px)."""
+def sustained_max_along(arc_mm: np.ndarray, widths: np.ndarray, run_mm: float, held: float) -> float:
+    """:func:`geometry.polylines.sustained_max` of widths (N) at uneven stations ``arc_mm`` (N, increasing)
+    along a path: resampled evenly along it first, so that a stretch weighs the crack by length, not by how
+    closely the skeleton's points lie (a diagonal step is 1.4 px)."""
     if len(widths) == 0:
         return 0.0
-    quantile = 1.0 - held
     if arc_mm[-1] <= run_mm:
-        return float(np.quantile(widths, quantile))
+        return float(np.quantile(widths, 1.0 - held))  # the whole path is one stretch
     _, even = resample(np.asarray(arc_mm, dtype=float)[:, None], widths, run_mm / RUN_SAMPLES)
-    spacing = arc_mm[-1] / (len(even) - 1)
-    window = min(len(even), math.ceil(run_mm / spacing - 1e-9) + 1)  # samples spanning the run, both ends in
-    return float(np.quantile(np.lib.stride_tricks.sliding_window_view(even, window), quantile, axis=1).max())
+    return sustained_max(even, arc_mm[-1] / (len(even) - 1), run_mm, held)
 
 
 def orientation(polyline_m: np.ndarray, branched: bool) -> str:
@@ -437,7 +428,7 @@ def crack_record(crack_id: str, strands: list[Strand], confidence: float, surfac
     areas = [float(np.sum(np.diff(arc) * (p.widths_mm[1:] + p.widths_mm[:-1]) / 2.0)) for p, arc in measured]
     samples = np.concatenate([p.widths_mm for p, _ in measured]) if measured else np.zeros(1)
     # Each piece on its own: no profile measured a bridge, and a run across one would join two stretches' widths.
-    max_width = max((sustained_max(arc, p.widths_mm, options.max_width_run_gsd * float(np.median(p.gsd_mm)),
+    max_width = max((sustained_max_along(arc, p.widths_mm, options.max_width_run_gsd * float(np.median(p.gsd_mm)),
                                    options.max_width_held)
                      for p, arc in measured), default=0.0)
     middle = main.polyline_m[len(main.polyline_m) // 2]

@@ -201,7 +201,7 @@ def test_the_maximum_width_is_the_widest_sustained_stretch_not_one_spike():
     widths[150:170] = 1.2
     record = crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 1.0, [])
     assert record["max_width_mm"] == pytest.approx(1.2)
-    # At a GSD of 3 mm the run is 30 mm: the same stretch only just holds its median.
+    # At a GSD of 3 mm the run is 30 mm: the same stretch only just holds it along four fifths of the run.
     assert crack_record("C001", MergedCrack(main=main, main_widths_mm=widths), None, 3.0, [])[
         "max_width_mm"] == pytest.approx(1.2, rel=0.01)
 

@@ -27,7 +27,7 @@ from stereo.pair import (
     local_planes,
     measure_pair,
     measure_path,
-    sustained_max,
+    sustained_max_along,
 )
 from stereo.rig import RIG_SCHEMA, Rig, RigCamera, read_rig
 from stereo.strands import GapRule, MeasuredPath, crack_strands
@@ -207,12 +207,12 @@ def test_max_width_is_a_sustained_stretch_not_a_spike() -> None:
     widths = np.ones(len(arc))
     widths[20] = 5.0
     widths[(arc > 30.0) & (arc < 33.5)] = 2.0
-    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.0)
+    assert sustained_max_along(arc, widths, 5.0, held=0.8) == pytest.approx(1.0)
     widths[(arc > 10.0) & (arc < 18.0)] = 1.8
-    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
+    assert sustained_max_along(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
     widths[np.argmin(np.abs(arc - 14.0))] = 0.5
-    assert sustained_max(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
-    assert sustained_max(arc[:5], widths[:5], 5.0, held=0.8) == pytest.approx(1.0)  # shorter than the run
+    assert sustained_max_along(arc, widths, 5.0, held=0.8) == pytest.approx(1.8)
+    assert sustained_max_along(arc[:5], widths[:5], 5.0, held=0.8) == pytest.approx(1.0)  # shorter than the run
 
 
 def straight_piece(start_px: tuple[float, float], end_px: tuple[float, float]) -> tuple[Segment, MeasuredPath]:
