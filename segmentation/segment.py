@@ -173,9 +173,9 @@ def segment_image(
                                      config.flip_average_above)
         mask, stats, lines = refine(gray, probs, geometry, config.refine)
     segments = skeleton_segments(mask, config.min_spur_px, config.border_px)
-    pairs = width_pairs(gray, mask, segments, config.widths)
-    stats.update(segments=len(segments), pairs=sum(len(p) for p in pairs))
-    return probs, geometry, mask, segments, pairs, stats, lines
+    widths = width_pairs(gray, mask, segments, config.widths)
+    stats.update(segments=len(segments), pairs=sum(len(p) for p in widths.pairs), **widths.stats())
+    return probs, geometry, mask, segments, widths.pairs, stats, lines
 
 
 def _reused_row(name: str, mask_path: Path, features_path: Path) -> dict:

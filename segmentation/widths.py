@@ -23,9 +23,15 @@ I_s·(1 − ρ), whatever the blur (the blur moves light, it does not remove it)
 profile chooses (``method``): where it reaches ``resolved_depth`` of the interior's
 depth the crack is resolved and the edges are its width (``edge``); elsewhere the width
 is the deficit integral over the interior's depth (``integral``), centred on the
-deficit's centroid. The interior ratio ρ (crack interior over surface) is measured per
-image on the profiles of cracks wide enough to show a plateau; with too few such
-profiles the prior ``interior_ratio`` is used.
+deficit's centroid. The choice is made on the integral width itself: the edges are the
+width where the light the crack removes is that of a crack wide enough to reach
+``resolved_depth`` of its interior's darkness under this image's blur (3.3 σ at 0.9),
+not where the profile's darkest sample does — on a hairline, grain and pores beside
+it reach that depth often enough that the edges (the blur's width, 2–8 times the
+crack's) set its maximum. The interior ratio ρ (crack interior over surface) is
+measured per image on the profiles of cracks wide enough to show a plateau, the blur σ
+on those of hairlines (their half-contrast width is the blur's); with too few such
+profiles the priors ``interior_ratio`` and ``blur_sigma_px`` are used.
 
 All coordinates returned are COLMAP pixel coordinates: the centre of pixel (col, row)
 is (col + 0.5, row + 0.5).
@@ -33,6 +39,7 @@ is (col + 0.5, row + 0.5).
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Literal
@@ -41,6 +48,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.ndimage import map_coordinates
+from scipy.special import erfinv
 
 from segmentation.skeleton import Segment
 
@@ -73,10 +81,21 @@ class WidthConfig(BaseModel):
     ratios of structural cracks (above 5) the bottom gets a few percent of the surface's irradiance and the
     walls' interreflections add about as much again: 0.1-0.2 for concrete; 0.15 splits the range, an error
     of at most 6 % in the integral width at either end."""
-    resolved_depth: float = Field(0.9, gt=0.0, le=1.0)
-    """A profile whose darkest point reaches this fraction of the interior's depth is resolved (edge method).
-    For a Gaussian blur of sigma σ a crack reaches 0.9 of the depth at a width of 3.3 σ: below that its
-    half-contrast crossings are set by the blur."""
+    interior_ratio_max: float = Field(0.25, gt=0.0, lt=1.0)
+    """Plateau profiles brighter inside than this are not a crack's interior: a joint, a groove, a stain or a
+    streak. The floor of a slot sees the sky through its opening: at half a width's depth per width that is
+    sin(atan(1/4)) = 0.24 of the surface's irradiance, at 5 widths 0.10 (plus interreflections of the
+    walls), so 0.25 admits every slot at least twice as deep as it is wide. On random calibration scenes
+    without it a joint's plateaus (0.25-0.35) set the ratio of images that hold one, and every integral
+    width there 1.3 times too large."""
+    blur_sigma_px: float = Field(1.0, gt=0.0)
+    """Prior of the image's blur (Gaussian sigma of the optics, demosaicing and the profile's own bilinear
+    sampling, px) where an image has too few hairline profiles to measure it on: about 1 px for a
+    demosaiced Bayer camera focused on the surface."""
+    resolved_depth: float = Field(0.9, gt=0.0, lt=1.0)
+    """A crack is resolved (edge method) where its integral width is one that reaches this fraction of the
+    interior's depth under the image's blur: for a Gaussian blur of sigma σ a crack reaches 0.9 of the depth
+    at a width of 2·√2·erfinv(0.9)·σ = 3.3 σ; below that its half-contrast crossings are set by the blur."""
     plateau_min_px: float = Field(5.0, gt=0.0)
     """Edge-to-edge width from which a profile's core is taken as the interior (its plateau): at most 1.5 px
     of blur sigma keeps the core's middle half within 1 % of the interior."""
@@ -260,6 +279,12 @@ class _SegmentProfiles:
     s: np.ndarray
     prof: np.ndarray
     edges: _Edges
+    deficit: np.ndarray
+    """The light the crack removes (px × linear intensity), :func:`_deficits`."""
+    centroid: np.ndarray
+    """The deficit's centroid (sample index)."""
+    surface: np.ndarray
+    """The surface's linear intensity beyond the window."""
 
 
 def _segment_profiles(gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, segment: Segment,
@@ -284,18 +309,51 @@ def _segment_profiles(gray: np.ndarray, mask: np.ndarray, distance: np.ndarray, 
     reach = min(config.max_half_width_px, 3.0 * max(float(dist[idx].max()), 1.0) + 3.0 + config.integral_margin_px)
     s = np.arange(-reach, reach + step / 2, step)
     prof, inside = _profiles(gray, mask, r, c, normal, s)
-    return _SegmentProfiles(r, c, normal, s, prof, _half_contrast_edges(prof, inside, s, step, config.min_contrast))
+    edges = _half_contrast_edges(prof, inside, s, step, config.min_contrast)
+    deficit, centroid, surface = _deficits(prof, edges, s, step, config.integral_margin_px)
+    return _SegmentProfiles(r, c, normal, s, prof, edges, deficit, centroid, surface)
 
 
-def _segment_pairs(profiles: _SegmentProfiles, ratio: float, config: WidthConfig) -> list[WidthPair]:
-    """Width pairs of one segment: the edge method where the profile is resolved, the integral elsewhere."""
+def blur_sigmas(profiles: _SegmentProfiles, ratio: float) -> np.ndarray:
+    """The blur sigma (px) on each hairline profile of a segment: one whose half-contrast width is more than
+    twice its integral width, so the blur sets it. A box of width w under a Gaussian of sigma σ has the
+    variance σ² + w²/12 and, while w is small against σ, the half-maximum width 2·√(2 ln 2) of its sigma.
+
+    Not from a plateau's edges: a crack's lips are rounded and spalled over a share of its width (the
+    simulator's over half of it), so a wide crack's edge slope measures its lips, not the lens: on random
+    calibration scenes plateau edges gave 0.9-1.2 px where the hairlines of the same images gave 0.6-0.7."""
+    edges = profiles.edges
+    width = integral_widths(profiles, ratio)
+    half_contrast = edges.e_hi - edges.e_lo
+    hairline = edges.ok & np.isfinite(width) & (width > 0) & (half_contrast > 2.0 * width)
+    fwhm_per_sigma = 2.0 * math.sqrt(2.0 * math.log(2.0))
+    variance = (half_contrast[hairline] / fwhm_per_sigma) ** 2 - width[hairline] ** 2 / 12.0
+    return np.sqrt(np.clip(variance, 0.0, None))
+
+
+def integral_widths(profiles: _SegmentProfiles, ratio: float) -> np.ndarray:
+    """The light each profile's crack removes over the interior's depth below the surface (px; NaN where the
+    profile has no surface level or the interior no depth)."""
+    depth = profiles.surface * (1.0 - ratio)  # the interior's darkness below the surface, linear
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(depth > 0, np.clip(profiles.deficit, 0.0, None) / depth, np.nan)
+
+
+def resolved_width_px(blur_sigma_px: float, config: WidthConfig) -> float:
+    """The narrowest crack that reaches ``resolved_depth`` of its interior's depth under a Gaussian blur of
+    ``blur_sigma_px``: erf(w / (2·√2·σ)) = depth fraction."""
+    return 2.0 * math.sqrt(2.0) * float(erfinv(config.resolved_depth)) * blur_sigma_px
+
+
+def _segment_pairs(profiles: _SegmentProfiles, ratio: float, blur_sigma_px: float,
+                   config: WidthConfig) -> list[WidthPair]:
+    """Width pairs of one segment: the edge method where the crack is resolved, the integral elsewhere."""
     edges, s, step = profiles.edges, profiles.s, config.step_px
-    deficit, centroid, surface = _deficits(profiles.prof, edges, s, step, config.integral_margin_px)
-    depth = surface * (1.0 - ratio)  # the interior's darkness below the surface, linear
-    resolved = edges.ok & (edges.contrast >= config.resolved_depth * depth)
-    integral = ~resolved & np.isfinite(deficit) & (depth > 0) & (config.method == "auto")
-    width = np.where(integral, np.clip(deficit, 0.0, None) / np.maximum(depth, 1e-6), edges.e_hi - edges.e_lo)
-    centre = s[0] + centroid * step
+    light = integral_widths(profiles, ratio)
+    resolved = edges.ok & (light >= resolved_width_px(blur_sigma_px, config))
+    integral = ~resolved & np.isfinite(light) & (config.method == "auto")
+    width = np.where(integral, light, edges.e_hi - edges.e_lo)
+    centre = s[0] + profiles.centroid * step
     e_lo = np.where(integral, centre - width / 2.0, edges.e_lo)
     e_hi = np.where(integral, centre + width / 2.0, edges.e_hi)
     pairs = []
@@ -309,21 +367,54 @@ def _segment_pairs(profiles: _SegmentProfiles, ratio: float, config: WidthConfig
     return pairs
 
 
-def width_pairs(
-    gray: np.ndarray, mask: np.ndarray, segments: list[Segment], config: WidthConfig
-) -> list[list[WidthPair]]:
-    """Pairs for every segment (same order as ``segments``); the interior ratio is measured over the image."""
+@dataclass(frozen=True)
+class ImageWidths:
+    """An image's width pairs per segment and the two levels they were measured with."""
+
+    pairs: list[list[WidthPair]]
+    interior_ratio: float
+    interior_ratio_measured: bool
+    """False: too few plateau profiles, the prior ``interior_ratio``."""
+    blur_sigma_px: float
+    blur_measured: bool
+    """False: too few hairline profiles, the prior ``blur_sigma_px``."""
+
+    def stats(self) -> dict:
+        """The levels for the image's ``per_image`` row of ``segmentation/stats.json``."""
+        return {"interior_ratio": round(self.interior_ratio, 4),
+                "interior_ratio_measured": self.interior_ratio_measured,
+                "blur_sigma_px": round(self.blur_sigma_px, 3), "blur_measured": self.blur_measured}
+
+
+def width_pairs(gray: np.ndarray, mask: np.ndarray, segments: list[Segment], config: WidthConfig) -> ImageWidths:
+    """Pairs for every segment (same order as ``segments``); the interior ratio and the blur are measured over
+    the image, the priors taken where it has too few profiles to measure them on."""
     distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     linear = np.clip(gray.astype(np.float64, copy=False), 0.0, 1.0) ** config.decode_gamma
     profiles = [_segment_profiles(linear, mask, distance, seg, config) for seg in segments]
-    ratio = image_interior_ratio([p for p in profiles if p is not None], config)
-    return [_segment_pairs(p, ratio, config) if p is not None else [] for p in profiles]
+    measured = [p for p in profiles if p is not None]
+    ratio = image_interior_ratio(measured, config)
+    ratio_used = config.interior_ratio if ratio is None else ratio
+    blur = image_blur_sigma(measured, ratio_used, config)
+    blur_used = config.blur_sigma_px if blur is None else blur
+    pairs = [_segment_pairs(p, ratio_used, blur_used, config) if p is not None else [] for p in profiles]
+    return ImageWidths(pairs, ratio_used, ratio is not None, blur_used, blur is not None)
 
 
-def image_interior_ratio(profiles: list[_SegmentProfiles], config: WidthConfig) -> float:
-    """The median interior ratio over an image's plateau profiles, or the prior with too few of them."""
+def image_interior_ratio(profiles: list[_SegmentProfiles], config: WidthConfig) -> float | None:
+    """The median interior ratio over an image's plateau profiles that a slot can have (at most
+    ``interior_ratio_max``); None with fewer than ``plateau_min_profiles`` of them."""
     ratios = np.concatenate([interior_ratio(p.prof, p.edges, p.s, config) for p in profiles] or [np.empty(0)])
-    ratios = ratios[np.isfinite(ratios)]
+    ratios = ratios[np.isfinite(ratios) & (ratios <= config.interior_ratio_max)]
     if len(ratios) < config.plateau_min_profiles:
-        return config.interior_ratio
-    return float(np.clip(np.median(ratios), 0.0, 0.95))
+        return None
+    return float(np.clip(np.median(ratios), 0.0, config.interior_ratio_max))
+
+
+def image_blur_sigma(profiles: list[_SegmentProfiles], ratio: float, config: WidthConfig) -> float | None:
+    """The median blur sigma (px) over an image's hairline profiles (:func:`blur_sigmas`); None with fewer
+    than ``plateau_min_profiles`` of them."""
+    sigmas = np.concatenate([blur_sigmas(p, ratio) for p in profiles] or [np.empty(0)])
+    if len(sigmas) < config.plateau_min_profiles:
+        return None
+    return float(np.median(sigmas))

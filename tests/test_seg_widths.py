@@ -8,7 +8,14 @@ import pytest
 from skimage.filters import threshold_otsu
 
 from segmentation.skeleton import prune_spurs, skeleton_segments, thin, trace, trim_border
-from segmentation.widths import WidthConfig, _segment_profiles, image_interior_ratio, tangents, width_pairs
+from segmentation.widths import (
+    WidthConfig,
+    _segment_profiles,
+    image_blur_sigma,
+    image_interior_ratio,
+    tangents,
+    width_pairs,
+)
 
 SUPERSAMPLE = 8
 
@@ -39,7 +46,7 @@ def draw_crack(width_px: float, shape=(200, 240), seed: int = 0, curve: float = 
 def pairs_of(gray: np.ndarray, config: WidthConfig | None = None):
     mask = gray < threshold_otsu(gray)
     segments = skeleton_segments(mask, border_px=20)
-    return segments, [p for ps in width_pairs(gray, mask, segments, config or WidthConfig()) for p in ps]
+    return segments, [p for ps in width_pairs(gray, mask, segments, config or WidthConfig()).pairs for p in ps]
 
 
 @pytest.mark.parametrize("width", [2, 3, 4, 5, 6, 8, 10])
@@ -129,7 +136,7 @@ def test_a_mask_over_flat_gray_measures_no_width():
     mask = np.zeros((80, 60), bool)
     mask[:, 28:33] = True
     segments = skeleton_segments(mask, border_px=20)
-    pairs = [p for ps in width_pairs(np.full(mask.shape, 0.5), mask, segments, WidthConfig()) for p in ps]
+    pairs = [p for ps in width_pairs(np.full(mask.shape, 0.5), mask, segments, WidthConfig()).pairs for p in ps]
     assert pairs and all(p.method == "integral" for p in pairs)
     assert max(p.width_px for p in pairs) == pytest.approx(0.0, abs=1e-9)
     assert all(abs(p.edge_px[0][0] - p.skeleton_px[0]) < 1e-9 for p in pairs)  # centred on the skeleton
@@ -158,29 +165,29 @@ def test_thinning_component_by_component_is_the_whole_masks_thinning():
 
 
 def two_cracks(width_px: float, blur_sigma_px: float, seed: int, wide_px: float = 8.0,
-               shape=(200, 240)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               shape=(200, 240), wide_ratio: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gray image with a thin crack of ``width_px`` (rows 60-ish) and a wide one of ``wide_px`` (rows 140-ish),
-    interior 0.1 on a 0.5 surface (ratio 0.2), blurred, noisy, gamma-encoded; and masks of each, 5 px wider
-    than the crack (as a grid CNN and its refinement mark a hairline)."""
+    interior 0.1 on a 0.5 surface (ratio 0.2; the wide one's ``wide_ratio``), blurred, noisy, gamma-encoded;
+    and masks of each, 5 px wider than the crack (as a grid CNN and its refinement mark a hairline)."""
     rng = np.random.default_rng(seed)
     h, w = shape
     x = np.linspace(20, w - 20, 100)
     lines = [np.stack([x, 60 + 8 * np.sin(x / 30)], 1), np.stack([x, 140 + 0.1 * (x - w / 2)], 1)]
     big = np.zeros((h * SUPERSAMPLE, w * SUPERSAMPLE), np.float32)
     masks = []
-    for line, width in zip(lines, (width_px, wide_px), strict=True):
+    for line, width, ratio in zip(lines, (width_px, wide_px), (0.2, wide_ratio), strict=True):
         # A band of exactly ``width`` px, area-averaged below: fillPoly also fills the pixels its outline
         # passes through, one supersample (1/8 px) in all, so the outline runs that much inside.
         tangent = np.gradient(line, axis=0)
         normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.linalg.norm(tangent, axis=1)[:, None]
         half = (width - 1.0 / SUPERSAMPLE) / 2
         outline = np.concatenate([line + normal * half, (line - normal * half)[::-1]])
-        cv2.fillPoly(big, [np.round(outline * SUPERSAMPLE).astype(np.int32)], 1.0)
+        cv2.fillPoly(big, [np.round(outline * SUPERSAMPLE).astype(np.int32)], 1.0 - ratio)
         mask = np.zeros((h, w), np.uint8)
         cv2.polylines(mask, [np.round(line).astype(np.int32)], False, 1, thickness=int(np.ceil(width)) + 5)
         masks.append(mask.astype(bool))
     coverage = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
-    linear = cv2.GaussianBlur(0.5 - 0.4 * coverage, (0, 0), blur_sigma_px)
+    linear = cv2.GaussianBlur(0.5 - 0.5 * coverage, (0, 0), blur_sigma_px)  # coverage weighted by depth
     linear = np.clip(linear + rng.normal(0, 0.005, (h, w)), 0, 1)
     return (linear ** (1 / 2.2)).astype(np.float32), masks[0], masks[1]
 
@@ -189,7 +196,7 @@ def two_cracks(width_px: float, blur_sigma_px: float, seed: int, wide_px: float 
 def test_integral_width_of_cracks_narrower_than_the_blur(width):
     gray, thin_mask, wide_mask = two_cracks(width, blur_sigma_px=1.2, seed=int(width * 10))
     segments = skeleton_segments(thin_mask | wide_mask, border_px=20)
-    pairs = width_pairs(gray, thin_mask | wide_mask, segments, WidthConfig())
+    pairs = width_pairs(gray, thin_mask | wide_mask, segments, WidthConfig()).pairs
     thin = [p for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) < 100 for p in ps]
     wide = [p for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) > 100 for p in ps]
     assert len(thin) > 100 and len(wide) > 100
@@ -212,18 +219,51 @@ def test_the_interior_ratio_is_measured_on_plateaus_and_the_prior_used_without()
     distance = cv2.distanceTransform(thin_mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     profiles = [_segment_profiles(linear, thin_mask, distance, seg, config)
                 for seg in skeleton_segments(thin_mask, border_px=20)]
-    assert image_interior_ratio(profiles, config) == config.interior_ratio  # no plateau: the prior
+    assert image_interior_ratio(profiles, config) is None  # no plateau: the prior is used
     # Thin cracks alone, on the prior (0.15 for a true 0.2): off by (1 - 0.15) / (1 - 0.2), about 6 %.
     segments = skeleton_segments(thin_mask, border_px=20)
-    alone = [p.width_px for ps in width_pairs(gray, thin_mask, segments, config) for p in ps]
+    alone = [p.width_px for ps in width_pairs(gray, thin_mask, segments, config).pairs for p in ps]
     assert np.median(alone) == pytest.approx(0.5 * 0.8 / 0.85, rel=0.08)
+
+
+def _image_profiles(gray: np.ndarray, mask: np.ndarray, config: WidthConfig) -> list:
+    linear = gray.astype(np.float64) ** config.decode_gamma
+    distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return [_segment_profiles(linear, mask, distance, seg, config) for seg in skeleton_segments(mask, border_px=20)]
+
+
+def test_a_plateau_brighter_than_a_slot_does_not_set_the_interior_ratio():
+    """A joint's or a groove's plateau (ratio 0.35: a slot's floor that bright is less than 1.5 widths deep)
+    is not a crack's interior: the image keeps the prior, and the thin crack's width is right to the prior's
+    6 %, where the joint's 0.35 would make it 1 - 0.2 over 1 - 0.35, 23 % too wide."""
+    config = WidthConfig()
+    gray, thin_mask, wide_mask = two_cracks(0.8, blur_sigma_px=1.0, seed=4, wide_ratio=0.35)
+    assert image_interior_ratio(_image_profiles(gray, wide_mask, config), config) is None  # the prior
+    loose = WidthConfig(interior_ratio_max=0.5)
+    assert image_interior_ratio(_image_profiles(gray, wide_mask, loose), loose) == pytest.approx(0.35, abs=0.03)
+    segments = skeleton_segments(thin_mask | wide_mask, border_px=20)
+    pairs = width_pairs(gray, thin_mask | wide_mask, segments, config).pairs
+    thin = [p.width_px for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) < 100
+            for p in ps]
+    assert np.median(thin) == pytest.approx(0.8 * 0.8 / 0.85, rel=0.08)
+
+
+@pytest.mark.parametrize("sigma", [0.8, 1.2, 1.6])
+def test_the_blur_is_measured_on_hairlines(sigma):
+    """A hairline's half-contrast width is its blur's (the lens's Gaussian and the pixel's box, 1/12 px²): the
+    image's sigma comes back within 10 %; without hairlines, the prior."""
+    config = WidthConfig()
+    gray, thin_mask, wide_mask = two_cracks(0.4, blur_sigma_px=sigma, seed=6)
+    measured = image_blur_sigma(_image_profiles(gray, thin_mask | wide_mask, config), 0.2, config)
+    assert measured == pytest.approx(np.sqrt(sigma**2 + 1 / 12), rel=0.10)
+    assert image_blur_sigma(_image_profiles(gray, wide_mask, config), 0.2, config) is None  # the prior
 
 
 def test_the_edge_method_alone_measures_the_blur_of_a_hairline():
     # Why the integral: at 1.2 px of blur the half-contrast crossings of a 0.5 px crack are about 3 px apart.
     gray, thin_mask, _ = two_cracks(0.5, blur_sigma_px=1.2, seed=5)
     segments = skeleton_segments(thin_mask, border_px=20)
-    edge = [p for ps in width_pairs(gray, thin_mask, segments, WidthConfig(method="edge")) for p in ps]
+    edge = [p for ps in width_pairs(gray, thin_mask, segments, WidthConfig(method="edge")).pairs for p in ps]
     assert all(p.method == "edge" for p in edge) and np.median([p.width_px for p in edge]) > 2.0
 
 
@@ -240,7 +280,7 @@ def test_integral_width_keeps_the_grain_beside_a_hairline_out(width):
         grain = np.clip(cv2.GaussianBlur(pores, (0, 0), 0.8) * 0.6 + rng.normal(0, 0.02, gray.shape), -0.3, 0.9)
         gritty = ((gray.astype(np.float64) ** 2.2 * (1.0 - grain)) ** (1 / 2.2)).astype(np.float32)
         segments = skeleton_segments(thin_mask | wide_mask, border_px=20)
-        pairs = width_pairs(gritty, thin_mask | wide_mask, segments, WidthConfig())
+        pairs = width_pairs(gritty, thin_mask | wide_mask, segments, WidthConfig()).pairs
         thin = [p.width_px for seg, ps in zip(segments, pairs, strict=True) if np.median(seg.pixels[:, 0]) < 100
                 for p in ps]
         assert np.median(thin) == pytest.approx(width, rel=0.12), (seed, np.median(thin))
