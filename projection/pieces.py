@@ -130,16 +130,41 @@ class ProjectionResume:
         self._pending = {}
 
 
+TANGENT_PROBE_PX = 2.0
+"""How far along the crack's image tangent, each side of a pair's skeleton point, the two probes are cast that
+give the crack's 3-D tangent there."""
+RAYS_PER_PAIR = 4
+"""A width pair casts its two edge points and its two tangent probes."""
+
+
 def _pair_widths_mm(view: PosedCamera, caster: MeshCaster, pairs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
-    """(skeleton px (k, 2), 3D width mm (k,)) of the pairs whose two edge points both hit the mesh."""
+    """(skeleton px (k, 2), 3D width mm (k,)) of the pairs whose two edge points both hit the mesh.
+
+    The width is the part of the 3-D step between the edge hits that lies across the crack on the surface
+    (along the surface normal × the crack's 3-D tangent), as the pair route measures it (``stereo.pair``): a
+    profile normal to the crack in an oblique image is oblique to the crack on the surface, and the whole
+    step is 1/cos of that angle too long (2.31 mm for 2 mm at 30 degrees). The tangent comes from two probes
+    cast ``TANGENT_PROBE_PX`` along the image tangent; where one misses, the whole step."""
     if not pairs:
         return np.zeros((0, 2)), np.zeros(0)
-    edges = np.array([pair["edge_px"] for pair in pairs], dtype=float).reshape(-1, 2)
-    hits = caster.cast_pixels(view, edges)
-    first, second = hits.points[0::2], hits.points[1::2]
-    good = hits.ok[0::2] & hits.ok[1::2]
-    widths = np.linalg.norm(first - second, axis=1) * 1000.0
+    edges = np.array([pair["edge_px"] for pair in pairs], dtype=float).reshape(-1, 2, 2)
     skeleton = np.array([pair["skeleton_px"] for pair in pairs], dtype=float)
+    across = edges[:, 1] - edges[:, 0]
+    length = np.linalg.norm(across, axis=1, keepdims=True)
+    normal_px = np.where(length > 0, across / np.maximum(length, 1e-12), [[1.0, 0.0]])
+    tangent_px = np.stack([-normal_px[:, 1], normal_px[:, 0]], axis=1)
+    probes = np.stack([skeleton - TANGENT_PROBE_PX * tangent_px, skeleton + TANGENT_PROBE_PX * tangent_px], axis=1)
+    hits = caster.cast_pixels(view, np.concatenate([edges, probes], axis=1).reshape(-1, 2))
+    points, ok = hits.points.reshape(-1, 4, 3), hits.ok.reshape(-1, 4)
+    good = ok[:, 0] & ok[:, 1]
+    step = points[:, 1] - points[:, 0]
+    tangent = points[:, 3] - points[:, 2]
+    surface_normal = hits.normals.reshape(-1, 4, 3)[:, 0]
+    across_surface = np.cross(np.where(ok[:, :1], surface_normal, 0.0), np.where(ok[:, 2:3] & ok[:, 3:], tangent, 0.0))
+    norm = np.linalg.norm(across_surface, axis=1, keepdims=True)
+    probed = ok.all(axis=1) & (norm[:, 0] > 0)
+    across_unit = across_surface / np.maximum(norm, 1e-12)
+    widths = np.where(probed, np.abs(np.einsum("ij,ij->i", step, across_unit)), np.linalg.norm(step, axis=1)) * 1000.0
     return skeleton[good], widths[good]
 
 
@@ -226,7 +251,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
         linked = links.linked[span] if links is not None else np.zeros(len(skeleton), bool)
         skipped = links.skipped[span] if links is not None else np.zeros(len(skeleton), bool)
         pairs = segment.get("pairs", [])
-        counts["rays_full"] += len(skeleton) + 2 * len(pairs)
+        counts["rays_full"] += len(skeleton) + RAYS_PER_PAIR * len(pairs)
         if links is not None and links.matched[span].any():
             counts["matched_segments"] += 1
             counts["linked_segments"] += int(linked.any())
@@ -248,7 +273,7 @@ def project_features(view: PosedCamera, features: dict, caster: MeshCaster,
             keep[cast] = good
         cast_pairs = _cast_pairs(pairs, skeleton, linked | skipped)
         pair_px, pair_mm = _pair_widths_mm(view, caster, cast_pairs)
-        counts["rays"] += 2 * len(cast_pairs)
+        counts["rays"] += RAYS_PER_PAIR * len(cast_pairs)
         counts["hits"] += int(keep.sum())
         if not keep.any():
             continue

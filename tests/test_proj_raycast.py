@@ -8,6 +8,7 @@ import pycolmap
 import pytest
 
 from projection import raycast
+from projection.pieces import _pair_widths_mm
 from projection.raycast import MeshCaster, PosedCamera
 
 RADIUS = 2.5
@@ -242,3 +243,43 @@ def test_undistortion_does_not_depend_on_the_other_pixels_of_a_call():
     whole = view.ray_directions(xy)
     alone = np.vstack([view.ray_directions(xy[i:i + 1]) for i in range(0, len(xy), 997)])
     assert np.array_equal(whole[::997], alone, equal_nan=True)
+
+
+def test_a_width_pair_seen_obliquely_measures_the_width_across_the_crack_not_the_whole_step():
+    """A vertical wall (plane y = 0) seen from 2 m at 60 degrees off its normal, turned about the vertical, and a
+    crack running 45 degrees from the vertical on it: a profile normal to the crack in the image is oblique to
+    it on the wall, so the 3-D step between its edge hits is 1.17 times the 2 mm across the crack (at 40
+    degrees 1.03); the width is the step's part along the surface normal x the crack's 3-D tangent."""
+    wall = o3d.geometry.TriangleMesh.create_box(10.0, 0.01, 10.0)
+    wall.translate([-5.0, -0.01, -5.0])  # the camera sees its face y = 0
+    caster = MeshCaster(np.asarray(wall.vertices), np.asarray(wall.triangles))
+    camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=1000, height=800, params=[1500.0, 500.0, 400.0])
+    off = np.radians(60.0)
+    centre = np.array([2.0 * np.sin(off), 2.0 * np.cos(off), 0.0])
+    view = PosedCamera(camera, look_at(centre, np.zeros(3)))
+    along = np.array([np.sin(np.radians(45.0)), 0.0, np.cos(np.radians(45.0))])  # the crack's direction on the wall
+    across = np.cross([0.0, 1.0, 0.0], along)
+    points = np.array([[0.0, 0.0, 0.0], along * 0.01, across * 0.001, -across * 0.001])
+
+    def to_px(p: np.ndarray) -> np.ndarray:
+        cam = view.cam_from_world[:, :3] @ p.T + view.cam_from_world[:, 3:]
+        return (np.array([[1500.0, 0.0, 500.0], [0.0, 1500.0, 400.0]]) @ (cam / cam[2])).T
+
+    skeleton, ahead = to_px(points[:2])
+    tangent_px = (ahead - skeleton) / np.linalg.norm(ahead - skeleton)
+    normal_px = np.array([-tangent_px[1], tangent_px[0]])
+    # The image profile crosses the crack's two lips (the lines +-1 mm across it) where it meets them.
+    lip_px = to_px(np.array([across * 0.001, across * 0.001 + along * 0.01]))
+
+    def crossing(lip: np.ndarray) -> np.ndarray:
+        d = lip[1] - lip[0]
+        t = np.linalg.solve(np.column_stack([normal_px, -d]), lip[0] - skeleton)
+        return skeleton + t[0] * normal_px
+    edge_a = crossing(lip_px)
+    edge_b = 2 * skeleton - edge_a  # symmetric on an affine patch
+    pair = {"skeleton_px": skeleton.tolist(), "edge_px": [edge_a.tolist(), edge_b.tolist()]}
+    hits = caster.cast_pixels(view, np.array([edge_a, edge_b]))
+    whole_step_mm = np.linalg.norm(hits.points[1] - hits.points[0]) * 1000.0
+    assert whole_step_mm == pytest.approx(2.0 * 1.166, rel=0.02)
+    _, widths = _pair_widths_mm(view, caster, [pair])
+    assert widths[0] == pytest.approx(2.0, rel=0.01)
