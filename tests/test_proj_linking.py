@@ -20,7 +20,7 @@ from projection.linking import (
     unplaceable,
 )
 from projection.matching import SurfMatcher, warp_points, working_image
-from projection.pieces import project_incrementally, skeleton_pixels
+from projection.pieces import RAYS_PER_PAIR, project_incrementally, skeleton_pixels
 from projection.raycast import MeshCaster, PosedCamera
 from tests.test_proj_matching import TRUE_H, frame_corners, neighbour_and_this
 
@@ -122,13 +122,14 @@ def test_a_segment_seen_in_two_images_is_linked_once():
     settings = LinkSettings("mesh", 3.0)
     linker = Linker(settings, order, covisible_earlier(order, {("0001.jpg", "0002.jpg"): 100}, settings), wall)
     pieces, counts, sightings = project_incrementally(views, features, wall, 0.0015, linker)
-    assert counts["rays_full"] == 2 * (200 + 2 * 200)
+    assert counts["rays_full"] == 2 * (200 + RAYS_PER_PAIR * 200)
     assert counts["linked_points"] == 200 and counts["linked_segments"] == counts["matched_segments"] == 1
     # Each image probes the corners of the frame cells its crack lies in; the first casts its crack, the second
     # only the sight lines of its candidates, sampled: every 8th of 200.
     probes = [unplaceable(view, skeleton_pixels(features[name]), wall) for name, view in views.items()]
     assert not any(skipped.any() for skipped, _ in probes)
-    assert counts["rays"] == 600 + 25 + sum(rays for _, rays in probes) and sum(rays for _, rays in probes) < 40
+    assert counts["rays"] == 200 + RAYS_PER_PAIR * 200 + 25 + sum(rays for _, rays in probes)
+    assert sum(rays for _, rays in probes) < 40
     assert [piece.image for piece in pieces] == ["0001.jpg"] and len(pieces[0].points) == 200
     assert np.abs(pieces[0].points - crack).max() < 1e-6
     assert len(sightings["0002.jpg"]) == 200  # it found the crack, though it placed nothing new
