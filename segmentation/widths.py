@@ -20,15 +20,15 @@ the crack (issue 19: a 0.3 mm hairline came out 12.6 mm at its "max"). It still 
 a measurable amount of light: in linear intensity, the integral of the deficit across
 the profile, ∫(I_s − I(s)) ds, is the crack's width times the depth of its interior,
 I_s·(1 − ρ), whatever the blur (the blur moves light, it does not remove it). So each
-profile chooses (``method``): where it reaches ``resolved_depth`` of the interior's
-depth the crack is resolved and the edges are its width (``edge``); elsewhere the width
-is the deficit integral over the interior's depth (``integral``), centred on the
-deficit's centroid. The choice is made on the integral width itself: the edges are the
-width where the light the crack removes is that of a crack wide enough to reach
-``resolved_depth`` of its interior's darkness under this image's blur (3.3 σ at 0.9),
-not where the profile's darkest sample does — on a hairline, grain and pores beside
-it reach that depth often enough that the edges (the blur's width, 2–8 times the
-crack's) set its maximum. The interior ratio ρ (crack interior over surface) is
+profile chooses (``method``): where the crack is resolved the edges are its width
+(``edge``); elsewhere the width is the deficit integral over the interior's depth
+(``integral``), centred on the deficit's centroid. The choice is made on the integral
+width itself: resolved is a crack wide enough to reach ``resolved_depth`` of its
+interior's darkness under this image's blur (3.3 σ at 0.9), not a profile whose darkest
+sample does — on a hairline, grain and pores beside it reach that depth often enough
+that the edges (the blur's width, 2–8 times the crack's) set its maximum: on random
+calibration images, of the profiles of cracks 0.5–1 px wide 18 % took the edges that
+way, 5 % now. The interior ratio ρ (crack interior over surface) is
 measured per image on the profiles of cracks wide enough to show a plateau, the blur σ
 on those of hairlines (their half-contrast width is the blur's); with too few such
 profiles the priors ``interior_ratio`` and ``blur_sigma_px`` are used.
@@ -83,8 +83,8 @@ class WidthConfig(BaseModel):
     of at most 6 % in the integral width at either end."""
     interior_ratio_max: float = Field(0.25, gt=0.0, lt=1.0)
     """Plateau profiles brighter inside than this are not a crack's interior: a joint, a groove, a stain or a
-    streak. The floor of a slot sees the sky through its opening: at half a width's depth per width that is
-    sin(atan(1/4)) = 0.24 of the surface's irradiance, at 5 widths 0.10 (plus interreflections of the
+    streak. The floor of a slot sees the sky through its opening: a slot twice as deep as it is wide gets
+    sin(atan(1/4)) = 0.24 of the surface's irradiance, five times as deep 0.10 (plus interreflections of the
     walls), so 0.25 admits every slot at least twice as deep as it is wide. On random calibration scenes
     without it a joint's plateaus (0.25-0.35) set the ratio of images that hold one, and every integral
     width there 1.3 times too large."""
@@ -100,7 +100,8 @@ class WidthConfig(BaseModel):
     """Edge-to-edge width from which a profile's core is taken as the interior (its plateau): at most 1.5 px
     of blur sigma keeps the core's middle half within 1 % of the interior."""
     plateau_min_profiles: int = Field(20, ge=1)
-    """Plateau profiles an image needs before its measured interior ratio replaces the prior."""
+    """Plateau profiles an image needs before its measured interior ratio replaces the prior, and hairline
+    profiles before its measured blur does."""
     integral_margin_px: float = Field(2.0, gt=0.0)
     """The deficit is integrated this far beyond the profile's half-contrast crossings on each side, against
     the surface level beyond that. A crack narrower than the blur crosses half contrast 1.18 σ from its
