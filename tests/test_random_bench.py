@@ -23,7 +23,7 @@ def test_summary_takes_the_median_and_the_worst_in_the_right_direction() -> None
 
 def test_pooled_crack_figures_count_every_scenes_cracks_against_issue_19s_bounds() -> None:
     def crack(true_max, err_max, err_mean, true_class, rated, below=False, flag_right=True):
-        return {"gsd_mm": 1.0, "true_max_mm": true_max, "max_width_rel_err": err_max,
+        return {"gsd_mm": 1.0, "truth_gsd_mm": 1.0, "true_max_mm": true_max, "max_width_rel_err": err_max,
                 "mean_width_rel_err": err_mean, "true_class": true_class, "rated_class": rated,
                 "below_resolution": below, "below_resolution_right": flag_right}
     rows = [{"crack_widths": [crack(1.0, 0.1, 0.1, 3, 3), crack(0.5, -0.3, 0.2, 2, 2)]},

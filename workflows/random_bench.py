@@ -118,13 +118,12 @@ def score_scene(prepared: PreparedScene, workspace: Path) -> dict[str, Any]:
     beside = [r["found_fraction"] for r in result["cracks"]
               if prepared.crack_kinds.get(r["truth_id"]) == "along_joint" and r["found_fraction"] is not None]
     row["along_joint_found"] = min(beside) if beside else None
-    gsd_mm = float(result.get("gsd_mm") or 0.0)
-    found = [r for r in result["cracks"] if "max_width_rel_err" in r and r["max_width_mm"] >= WIDTH_MIN_GSD * gsd_mm]
-    row["max_width_err"] = float(np.median([abs(r["max_width_rel_err"]) for r in found])) if found else None
-    means = [abs(r["mean_width_rel_err"]) for r in found if "mean_width_rel_err" in r]
-    row["mean_width_err"] = float(np.median(means)) if means else None
-    row["width_over_1_5x"] = sum(1 for r in result["cracks"] if r.get("max_width_rel_err", 0.0) > 0.5)
     row["crack_widths"] = crack_width_rows(result, Workspace(workspace))
+    scored = _width_scored(row["crack_widths"])
+    row["max_width_err"] = float(np.median([abs(c["max_width_rel_err"]) for c in scored])) if scored else None
+    means = [abs(c["mean_width_rel_err"]) for c in scored if c["mean_width_rel_err"] is not None]
+    row["mean_width_err"] = float(np.median(means)) if means else None
+    row["width_over_1_5x"] = _over_1_5x(row["crack_widths"])
     row |= _rating_figures(row["crack_widths"])
     row["false_positives"] = result["false_positives"]
     row["found_fraction"] = {r["truth_id"]: r["found_fraction"] for r in result["cracks"]}
@@ -135,7 +134,8 @@ def crack_width_rows(result: dict[str, Any], ws: Workspace) -> list[dict[str, An
     """Per found crack, its widths and rating as a report gives them (its widest detection's rated width,
     the default classes): true and detected max, the relative errors of max and mean, true and rated class,
     whether it is flagged below resolution and whether that flag is right (true max under the job's
-    ``width_floor_mm``)."""
+    ``width_floor_mm``); ``gsd_mm`` is the job's (what its report rates by), ``truth_gsd_mm`` the
+    evaluation's (what ``WIDTH_MIN_GSD`` is counted in)."""
     document = json.loads(ws.cracks_json.read_text(encoding="utf-8"))
     by_id = {str(c["id"]): c for c in document.get("cracks", [])}
     gsd_mm = float(document.get("gsd_mm") or result.get("gsd_mm") or 0.0)
@@ -147,7 +147,8 @@ def crack_width_rows(result: dict[str, Any], ws: Workspace) -> list[dict[str, An
         if not mine:
             continue
         unresolved = any(c.get("below_resolution") for c in mine)
-        rows.append({"truth_id": row["truth_id"], "gsd_mm": gsd_mm, "true_max_mm": float(row["max_width_mm"]),
+        rows.append({"truth_id": row["truth_id"], "gsd_mm": gsd_mm, "truth_gsd_mm": float(result.get("gsd_mm") or 0.0),
+                     "true_max_mm": float(row["max_width_mm"]),
                      "detected_max_mm": row.get("detected_max_width_mm"),
                      "max_width_rel_err": row.get("max_width_rel_err"),
                      "mean_width_rel_err": row.get("mean_width_rel_err"),
@@ -157,6 +158,18 @@ def crack_width_rows(result: dict[str, Any], ws: Workspace) -> list[dict[str, An
                      "below_resolution": unresolved,
                      "below_resolution_right": unresolved == (float(row["max_width_mm"]) < floor_mm)})
     return rows
+
+
+def _width_scored(cracks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The cracks of :func:`crack_width_rows` whose widths are scored: measured, and at least
+    ``WIDTH_MIN_GSD`` wide."""
+    return [c for c in cracks if c["max_width_rel_err"] is not None
+            and c["true_max_mm"] >= WIDTH_MIN_GSD * c["truth_gsd_mm"]]
+
+
+def _over_1_5x(cracks: list[dict[str, Any]]) -> int:
+    """How many of the cracks were reported at more than 1.5 times their true max."""
+    return sum(1 for c in cracks if (c["max_width_rel_err"] or 0.0) > 0.5)
 
 
 def _rating_figures(cracks: list[dict[str, Any]]) -> dict[str, float | int | None]:
@@ -201,15 +214,14 @@ def width_error_by_band(rows: list[dict[str, Any]]) -> list[dict[str, float | in
 def pooled_crack_figures(rows: list[dict[str, Any]]) -> dict[str, float | int | None]:
     """:data:`CRACK_FIGURES` over the ``crack_widths`` of every scene row."""
     cracks = [c for row in rows for c in row.get("crack_widths") or []]
-    scored = [c for c in cracks if c["max_width_rel_err"] is not None and c["true_max_mm"] >= WIDTH_MIN_GSD
-              * c["gsd_mm"]]
+    scored = _width_scored(cracks)
     means = [c for c in scored if c["mean_width_rel_err"] is not None]
     return {"cracks_found": len(cracks), "cracks_width_scored": len(scored),
             "max_within_20pct": float(np.mean([abs(c["max_width_rel_err"]) <= 0.20 for c in scored]))
             if scored else None,
             "mean_within_15pct": float(np.mean([abs(c["mean_width_rel_err"]) <= 0.15 for c in means]))
             if means else None,
-            "over_1_5x": sum(1 for c in cracks if (c["max_width_rel_err"] or 0.0) > 0.5),
+            "over_1_5x": _over_1_5x(cracks),
             **_rating_figures(cracks)}
 
 
