@@ -158,9 +158,8 @@ def _pair_widths_mm(view: PosedCamera, caster: MeshCaster, pairs: list[dict]) ->
     points, ok = hits.points.reshape(-1, 4, 3), hits.ok.reshape(-1, 4)
     good = ok[:, 0] & ok[:, 1]
     step = points[:, 1] - points[:, 0]
-    tangent = points[:, 3] - points[:, 2]
-    surface_normal = hits.normals.reshape(-1, 4, 3)[:, 0]
-    across_surface = np.cross(np.where(ok[:, :1], surface_normal, 0.0), np.where(ok[:, 2:3] & ok[:, 3:], tangent, 0.0))
+    # NaN where the first edge or a probe missed; those, and grazing hits, are not ``probed``.
+    across_surface = np.cross(hits.normals.reshape(-1, 4, 3)[:, 0], points[:, 3] - points[:, 2])
     norm = np.linalg.norm(across_surface, axis=1, keepdims=True)
     probed = ok.all(axis=1) & (norm[:, 0] > 0)
     across_unit = across_surface / np.maximum(norm, 1e-12)
